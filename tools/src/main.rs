@@ -1,1 +1,58 @@
-fn main() {}
+//! `phenotool`: offline analysis, benchmarks, field diagnostics and timing audits for phenobot.
+
+use clap::{Parser, Subcommand};
+
+mod analyze;
+mod audit;
+mod bench;
+mod bench_core;
+mod bench_plant;
+mod dump;
+mod sim_frame;
+mod tm;
+mod ugv;
+
+#[derive(Parser)]
+#[command(
+    name = "phenotool",
+    version,
+    about = "phenobot offline tools and field diagnostics"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Time one planner operation on cloud files; prints one JSON line.
+    #[command(subcommand)]
+    Bench(bench::BenchCmd),
+    /// Run the offline plant pipeline on one merged plant cloud.
+    Analyze(analyze::Args),
+    /// Render one simulated camera frame to PLY.
+    SimFrame(sim_frame::Args),
+    /// TM5-900 diagnostics (Modbus status, Listen Node scripts).
+    #[command(subcommand)]
+    Tm(tm::TmCmd),
+    /// UGV diagnostics over CAN (monitor, send).
+    #[command(subcommand)]
+    Ugv(ugv::UgvCmd),
+    /// Timing audit of a flight log; non-zero exit on budget violations.
+    Audit(audit::Args),
+    /// Print flight-log records as JSON lines.
+    Dump(dump::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Bench(c) => bench::run(c),
+        Cmd::Analyze(a) => analyze::run(a),
+        Cmd::SimFrame(a) => sim_frame::run(a),
+        Cmd::Tm(c) => tm::run(c),
+        Cmd::Ugv(c) => ugv::run(c),
+        Cmd::Audit(a) => audit::run(a),
+        Cmd::Dump(a) => dump::run(a),
+    }
+}

@@ -1,0 +1,6 @@
+//! Placeholder: `phenotool audit` lands with its issue.
+#[derive(clap::Args)]
+pub struct Args {}
+pub fn run(_: Args) -> anyhow::Result<()> {
+    anyhow::bail!("audit: not implemented yet")
+}

@@ -14,3 +14,7 @@ pub mod types;
 pub use clock::{Clock, RealClock, VirtualClock};
 pub use traits::{Arm, DepthCamera, MarkerDetector, Ugv};
 pub use types::*;
+pub mod replay;
+pub mod sim;
+pub mod tm;
+pub mod ugv;

@@ -13,3 +13,8 @@ pub mod spatial;
 
 pub use cloud::{Channels, Cloud, CloudFull};
 pub use outcome::{Budget, BudgetMeter, Outcome, Status};
+pub mod calib;
+pub mod io;
+pub mod plant;
+pub mod registration;
+pub mod synth;

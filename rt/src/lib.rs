@@ -6,5 +6,7 @@
 //! thread writes the [`flightlog`]. Threads meet only through the bounded lock-free [`queues`].
 
 pub mod config;
+pub mod exec;
 pub mod flightlog;
+pub mod pool;
 pub mod report;

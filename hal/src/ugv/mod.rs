@@ -1,1 +1,8 @@
-//! (filled by its issue)
+//! AgileX UGV over CAN (issue 4): frame type, protocol-V2 codec, cannelloni codec, transports
+//! and the [`UgvLink`] driver.
+
+pub mod agilex;
+pub mod cannelloni;
+pub mod frame;
+
+pub use frame::CanFrame;

@@ -9,4 +9,7 @@ pub mod config;
 pub mod exec;
 pub mod flightlog;
 pub mod pool;
+pub mod queues;
 pub mod report;
+pub mod safety;
+pub mod watchdog;

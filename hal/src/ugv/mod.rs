@@ -4,5 +4,6 @@
 pub mod agilex;
 pub mod cannelloni;
 pub mod frame;
+pub mod transport;
 
 pub use frame::CanFrame;

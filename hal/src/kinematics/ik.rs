@@ -1,0 +1,362 @@
+//! Numerical inverse kinematics for the TM5-900 (ALGORITHMS.md §1.4; issue 4 "IK"): damped
+//! least squares with Levenberg–Marquardt damping adaptation, joint limits, several seeds and
+//! the solution closest to the current joints.
+//!
+//! Per iteration: geometric Jacobian `J` from the link frames (joint i turns about `z_{i-1}`),
+//! task error `e = [p_t - p ; log(R_t R^T)]` (world frame), step
+//! `dq = J^T (J J^T + lambda^2 I)^-1 e`; a step that lowers `|e|` is accepted and `lambda` halves,
+//! otherwise it is rejected and `lambda` doubles. Joints are clamped to their limits after each
+//! step. Seeds: the current joints first, then a fixed deterministic set (branch flips of the
+//! current joints, then seeded-random configurations). The first converged solution from the
+//! current joints is taken when found; otherwise up to `max_solutions` converged solutions from
+//! other seeds are compared and the one nearest the current joints wins. Finally each joint is
+//! shifted by multiples of 2π (where limits allow, J1/J6 span ±270°) to be nearest the current
+//! value. No heap allocation.
+
+use super::dh::Tm5Kinematics;
+use crate::types::Joints;
+use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
+use rand::{Rng, SeedableRng};
+use std::f64::consts::PI;
+
+/// Solver settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IkConfig {
+    /// LM iterations per seed.
+    pub max_iters: u32,
+    /// Convergence: position error, metres.
+    pub tol_pos_m: f64,
+    /// Convergence: orientation error, radians.
+    pub tol_rot_rad: f64,
+    /// Initial damping.
+    pub lambda0: f64,
+    /// Number of seeds tried after the current joints (<= `MAX_SEEDS`).
+    pub n_seeds: usize,
+    /// Converged solutions compared when the current-joint seed fails.
+    pub max_solutions: usize,
+    /// Weight of one metre of position error relative to one radian in the error norm.
+    pub rot_weight_m_per_rad: f64,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        IkConfig {
+            max_iters: 60,
+            tol_pos_m: 1e-6,
+            tol_rot_rad: 1e-6,
+            lambda0: 0.01,
+            n_seeds: 24,
+            max_solutions: 2,
+            rot_weight_m_per_rad: 0.3,
+        }
+    }
+}
+
+/// Largest seed set.
+pub const MAX_SEEDS: usize = 32;
+
+/// Why no solution was returned.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum IkError {
+    #[error("target unreachable within limits (best residual {best_pos_err_m:.2e} m, {best_rot_err_rad:.2e} rad)")]
+    Unreachable {
+        best_pos_err_m: f64,
+        best_rot_err_rad: f64,
+    },
+    #[error("non-finite target or current joints")]
+    InvalidInput,
+}
+
+/// A converged solution.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IkSolution {
+    pub q_rad: Joints,
+    pub pos_err_m: f64,
+    pub rot_err_rad: f64,
+    /// 0 = the current joints; k > 0 = seed k-1 of the fixed set.
+    pub seed: usize,
+    /// LM iterations summed over the seeds tried.
+    pub iterations: u32,
+}
+
+/// IK solver with a fixed seed set (built once).
+#[derive(Clone, Debug)]
+pub struct IkSolver {
+    pub kin: Tm5Kinematics,
+    pub cfg: IkConfig,
+    limits: [(f64, f64); 6],
+    random_seeds: [Joints; MAX_SEEDS],
+}
+
+struct Residual {
+    e: Vector6<f64>,
+    pos: f64,
+    rot: f64,
+}
+
+impl IkSolver {
+    pub fn new(kin: Tm5Kinematics, cfg: IkConfig) -> Self {
+        let limits = kin.limits_rad();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x7135_0900);
+        let random_seeds = core::array::from_fn(|_| {
+            core::array::from_fn(|j| {
+                // Stay within +-180 deg even where the limits are wider.
+                let (lo, hi) = limits[j];
+                rng.gen_range(lo.max(-PI)..hi.min(PI))
+            })
+        });
+        IkSolver {
+            kin,
+            cfg,
+            limits,
+            random_seeds,
+        }
+    }
+
+    /// Joint limits used (radians).
+    pub fn limits_rad(&self) -> [(f64, f64); 6] {
+        self.limits
+    }
+
+    fn residual(&self, target: &Isometry3<f64>, t: &Isometry3<f64>) -> Residual {
+        let dp = target.translation.vector - t.translation.vector;
+        let dr: Vector3<f64> = (target.rotation * t.rotation.inverse()).scaled_axis();
+        let w = self.cfg.rot_weight_m_per_rad;
+        Residual {
+            e: Vector6::new(dp.x, dp.y, dp.z, w * dr.x, w * dr.y, w * dr.z),
+            pos: dp.norm(),
+            rot: dr.norm(),
+        }
+    }
+
+    /// FK plus the geometric Jacobian (rows 3..6 scaled by the rotation weight).
+    fn fk_jacobian(&self, q: &Joints) -> (Isometry3<f64>, Matrix6<f64>) {
+        let mut frames = [Isometry3::identity(); 7];
+        for i in 0..6 {
+            frames[i + 1] = frames[i] * self.kin.link(i, q[i]);
+        }
+        let pe = frames[6].translation.vector;
+        let w = self.cfg.rot_weight_m_per_rad;
+        let mut j = Matrix6::zeros();
+        for i in 0..6 {
+            let z = frames[i].rotation * Vector3::z();
+            let v = z.cross(&(pe - frames[i].translation.vector));
+            j.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
+            j.fixed_view_mut::<3, 1>(3, i).copy_from(&(z * w));
+        }
+        (frames[6], j)
+    }
+
+    fn clamp(&self, q: &mut Joints) {
+        for (v, (lo, hi)) in q.iter_mut().zip(&self.limits) {
+            *v = v.clamp(*lo, *hi);
+        }
+    }
+
+    fn converged(&self, r: &Residual) -> bool {
+        r.pos <= self.cfg.tol_pos_m && r.rot <= self.cfg.tol_rot_rad
+    }
+
+    /// LM from one seed. Returns (q, residual, iterations).
+    fn descend(&self, target: &Isometry3<f64>, seed: &Joints) -> (Joints, Residual, u32) {
+        let mut q = *seed;
+        self.clamp(&mut q);
+        let (mut t, mut jac) = self.fk_jacobian(&q);
+        let mut r = self.residual(target, &t);
+        let mut lambda = self.cfg.lambda0;
+        let mut it = 0;
+        while it < self.cfg.max_iters && !self.converged(&r) {
+            it += 1;
+            let a = jac * jac.transpose() + Matrix6::identity() * (lambda * lambda);
+            let Some(chol) = a.cholesky() else {
+                lambda *= 4.0;
+                continue;
+            };
+            let dq = jac.transpose() * chol.solve(&r.e);
+            let mut qn = q;
+            for (k, v) in qn.iter_mut().enumerate() {
+                *v += dq[k];
+            }
+            self.clamp(&mut qn);
+            let (tn, jn) = self.fk_jacobian(&qn);
+            let rn = self.residual(target, &tn);
+            if rn.e.norm_squared() < r.e.norm_squared() {
+                q = qn;
+                t = tn;
+                jac = jn;
+                r = rn;
+                lambda = (lambda * 0.5).max(1e-7);
+            } else {
+                lambda = (lambda * 2.0).min(1e3);
+                if lambda >= 1e3 {
+                    break; // stuck against a limit or in a local minimum
+                }
+            }
+        }
+        let _ = t;
+        (q, r, it)
+    }
+
+    /// Moves each joint by multiples of 2π (within limits) to be nearest `current`.
+    fn nearest_equivalent(&self, q: &mut Joints, current: &Joints) {
+        for j in 0..6 {
+            let (lo, hi) = self.limits[j];
+            let mut best = q[j];
+            for k in [-2.0, -1.0, 1.0, 2.0] {
+                let c = q[j] + k * 2.0 * PI;
+                if c >= lo && c <= hi && (c - current[j]).abs() < (best - current[j]).abs() {
+                    best = c;
+                }
+            }
+            q[j] = best;
+        }
+    }
+
+    fn distance(a: &Joints, b: &Joints) -> f64 {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum()
+    }
+
+    fn seed(&self, k: usize, current: &Joints) -> Joints {
+        // Branch flips of the current joints first (shoulder, elbow, wrist), then random.
+        let mut s = *current;
+        match k {
+            0 => s[2] = -s[2],
+            1 => {
+                s[4] = -s[4];
+                s[3] += PI;
+                s[5] += PI;
+            }
+            2 => {
+                s[2] = -s[2];
+                s[4] = -s[4];
+            }
+            3 => {
+                s[0] += PI;
+                s[1] = -s[1];
+            }
+            _ => s = self.random_seeds[(k - 4) % MAX_SEEDS],
+        }
+        for v in s.iter_mut() {
+            // back into (-pi, pi]
+            *v = (*v + PI).rem_euclid(2.0 * PI) - PI;
+        }
+        s
+    }
+
+    /// Solves `fk(q) = target` for the flange pose `T_B_F`, preferring solutions near `current`.
+    pub fn solve(&self, target: &Isometry3<f64>, current: &Joints) -> Result<IkSolution, IkError> {
+        let finite = target.translation.vector.iter().all(|v| v.is_finite())
+            && target.rotation.coords.iter().all(|v| v.is_finite())
+            && current.iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(IkError::InvalidInput);
+        }
+        let mut iterations = 0;
+        let (q, r, it) = self.descend(target, current);
+        iterations += it;
+        if self.converged(&r) {
+            let mut q = q;
+            self.nearest_equivalent(&mut q, current);
+            return Ok(IkSolution {
+                q_rad: q,
+                pos_err_m: r.pos,
+                rot_err_rad: r.rot,
+                seed: 0,
+                iterations,
+            });
+        }
+        let mut best_res = (r.pos, r.rot);
+        let mut best: Option<IkSolution> = None;
+        let mut found = 0;
+        for k in 0..self.cfg.n_seeds.min(MAX_SEEDS + 4) {
+            let s = self.seed(k, current);
+            let (mut q, r, it) = self.descend(target, &s);
+            iterations += it;
+            if r.pos + r.rot < best_res.0 + best_res.1 {
+                best_res = (r.pos, r.rot);
+            }
+            if !self.converged(&r) {
+                continue;
+            }
+            self.nearest_equivalent(&mut q, current);
+            let better = match &best {
+                None => true,
+                Some(b) => Self::distance(&q, current) < Self::distance(&b.q_rad, current),
+            };
+            if better {
+                best = Some(IkSolution {
+                    q_rad: q,
+                    pos_err_m: r.pos,
+                    rot_err_rad: r.rot,
+                    seed: k + 1,
+                    iterations: 0,
+                });
+            }
+            found += 1;
+            if found >= self.cfg.max_solutions {
+                break;
+            }
+        }
+        match best {
+            Some(mut s) => {
+                s.iterations = iterations;
+                Ok(s)
+            }
+            None => Err(IkError::Unreachable {
+                best_pos_err_m: best_res.0,
+                best_rot_err_rad: best_res.1,
+            }),
+        }
+    }
+}
+
+/// Rotation error between two orientations, radians.
+pub fn rotation_error_rad(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+    a.angle_to(b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Translation3;
+
+    #[test]
+    fn solves_vendor_vector_and_prefers_current_branch() {
+        let s = IkSolver::new(Tm5Kinematics::default(), IkConfig::default());
+        let q = [0.1, -0.2, 1.4, 0.3, 1.5, -0.4];
+        let t = s.kin.fk(&q);
+        let near = [0.12, -0.18, 1.35, 0.28, 1.52, -0.38];
+        let sol = s.solve(&t, &near).unwrap();
+        let d: f64 = sol.q_rad.iter().zip(&q).map(|(a, b)| (a - b).abs()).sum();
+        assert!(d < 1e-4, "{sol:?}");
+        assert_eq!(sol.seed, 0);
+    }
+
+    #[test]
+    fn unreachable_is_explicit() {
+        let s = IkSolver::new(Tm5Kinematics::default(), IkConfig::default());
+        let far =
+            Isometry3::from_parts(Translation3::new(3.0, 0.0, 0.5), UnitQuaternion::identity());
+        assert!(matches!(
+            s.solve(&far, &[0.0; 6]),
+            Err(IkError::Unreachable { best_pos_err_m, .. }) if best_pos_err_m > 1.0
+        ));
+        let nan = Isometry3::from_parts(
+            Translation3::new(f64::NAN, 0.0, 0.5),
+            UnitQuaternion::identity(),
+        );
+        assert_eq!(s.solve(&nan, &[0.0; 6]), Err(IkError::InvalidInput));
+    }
+
+    #[test]
+    fn wraps_to_nearest_equivalent_joint() {
+        let s = IkSolver::new(Tm5Kinematics::default(), IkConfig::default());
+        let q = [3.5, -0.3, 1.2, 0.1, 1.0, 4.0]; // J1, J6 beyond pi (allowed to 270 deg)
+        let t = s.kin.fk(&q);
+        let sol = s.solve(&t, &[3.4, -0.3, 1.2, 0.1, 1.0, 3.9]).unwrap();
+        assert!(
+            (sol.q_rad[0] - 3.5).abs() < 1e-4 && (sol.q_rad[5] - 4.0).abs() < 1e-4,
+            "{sol:?}"
+        );
+    }
+}

@@ -1,0 +1,216 @@
+//! The offline plant pipeline (issue 3, `phenotool analyze`; ALGORITHMS.md §3.6, §3.8, §3.9,
+//! §3.12, §3.14 Eq 6.20): optional filter, SEA + occlusion check, height, organ segmentation.
+//! Also the entry point of the real-time planner thread for the final analysis (§3.16).
+//!
+//! All heavy work runs on `P_d1` (the SEA search cloud); organ labels are computed per `P_d1`
+//! voxel and copied to every input point of that voxel, so the stem indexes the segmented cloud
+//! ([E18]) and the cost is independent of the input resolution after one voxelisation pass.
+
+use super::filter::{filter_mask, PlantFilterConfig};
+use super::height::plant_height_m;
+use super::occlusion::{occlusion_check, OcclusionConfig};
+use super::sea::{SeaConfig, SeaIndex};
+use super::segment::{segment_organs, SegmentConfig};
+use crate::cloud::Cloud;
+use crate::outcome::{Budget, Status};
+use std::time::Instant;
+
+/// Pipeline configuration. Lengths of `sea`, `occlusion`, `segment` are multiplied by
+/// `length_scale` (1.0 = thesis values for a ~0.6 m melon, see `plant::scale`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct AnalyzeConfig {
+    /// Plant filter applied to the cloud (already in `{P_i}`); `None` = no filter.
+    pub filter: Option<PlantFilterConfig>,
+    pub sea: SeaConfig,
+    pub occlusion: OcclusionConfig,
+    pub segment: SegmentConfig,
+    pub length_scale: f64,
+    /// SEA chain budget over the whole `d_adj` schedule (`None` = unlimited).
+    pub sea_max_chains: Option<u64>,
+}
+
+impl Default for AnalyzeConfig {
+    fn default() -> Self {
+        AnalyzeConfig {
+            filter: None,
+            sea: SeaConfig::default(),
+            occlusion: OcclusionConfig::default(),
+            segment: SegmentConfig::default(),
+            length_scale: 1.0,
+            sea_max_chains: None,
+        }
+    }
+}
+
+impl AnalyzeConfig {
+    /// The SEA / occlusion / segmentation configs with `length_scale` applied.
+    pub fn effective(&self) -> (SeaConfig, OcclusionConfig, SegmentConfig) {
+        let k = self.length_scale;
+        (
+            self.sea.scaled(k),
+            self.occlusion.scaled(k),
+            self.segment.scaled(k),
+        )
+    }
+}
+
+/// Stem summary of the report.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StemSummary {
+    /// Full-resolution points labelled stem (SEA stem + points within `r_pet_l`).
+    pub points: u64,
+    /// Full-resolution points inside the SEA stem voxels.
+    pub sea_points: u64,
+    /// SEA stem size in `P_d1` (`N` of the score).
+    pub sea_points_d1: usize,
+    pub eta_sp: f64,
+    pub score: f64,
+    pub d_adj_m: f64,
+    /// `eta_sp >= eta_sp_th` reached within the `d_adj` schedule.
+    pub accepted: bool,
+    pub candidates: usize,
+}
+
+/// One organ of the report.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct OrganSummary {
+    pub instance: u32,
+    pub points: u64,
+    pub centroid_m: [f64; 3],
+    pub extent_m: [f64; 3],
+}
+
+/// Stage timings in milliseconds.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Timings {
+    pub filter: f64,
+    pub voxel_index: f64,
+    pub sea_occlusion: f64,
+    pub segmentation: f64,
+    pub total: f64,
+}
+
+/// Result of [`analyze`].
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct AnalyzeReport {
+    pub points_in: usize,
+    pub points_filtered: usize,
+    pub points_d1: usize,
+    /// `max_z - min_z` of the filtered cloud (Eq 6.20).
+    pub height_m: f64,
+    pub stem: StemSummary,
+    pub occluded_regions_m: Vec<[f64; 2]>,
+    pub relevant_regions_m: Vec<[f64; 2]>,
+    pub nodes: usize,
+    pub leaves: Vec<OrganSummary>,
+    pub petioles: Vec<OrganSummary>,
+    pub timings_ms: Timings,
+    /// `"Done"`, `"BudgetExhausted"` or the failure text of the occlusion check.
+    pub status: String,
+    /// Effective length scale used.
+    pub length_scale: f64,
+    /// Label per input point (input order).
+    #[serde(skip)]
+    pub labels: Vec<u8>,
+    /// Instance per input point (input order).
+    #[serde(skip)]
+    pub instances: Vec<u32>,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Runs the pipeline on `cloud` (in `{P_i}` or any z-up frame with the root at the bottom).
+pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
+    let t_all = Instant::now();
+    let (sea_cfg, occ_cfg, seg_cfg) = cfg.effective();
+    let mut report = AnalyzeReport {
+        points_in: cloud.len(),
+        length_scale: cfg.length_scale,
+        labels: vec![0; cloud.len()],
+        instances: vec![0; cloud.len()],
+        ..Default::default()
+    };
+
+    let t = Instant::now();
+    let (work, kept): (std::borrow::Cow<Cloud>, Option<Vec<usize>>) = match &cfg.filter {
+        Some(f) => {
+            let mut f = f.clone();
+            f.ece_tolerance_m *= cfg.length_scale;
+            let keep = filter_mask(cloud, &f);
+            let idx: Vec<usize> = (0..keep.len()).filter(|&i| keep[i]).collect();
+            (std::borrow::Cow::Owned(cloud.select(&idx)), Some(idx))
+        }
+        None => (std::borrow::Cow::Borrowed(cloud), None),
+    };
+    report.timings_ms.filter = ms(t);
+    report.points_filtered = work.len();
+    report.height_m = plant_height_m(&work).unwrap_or(0.0);
+
+    let t = Instant::now();
+    let index = match SeaIndex::build(&work, &sea_cfg) {
+        Ok(i) => i,
+        Err(e) => {
+            report.status = format!("Failed: {e}");
+            report.timings_ms.total = ms(t_all);
+            return report;
+        }
+    };
+    report.timings_ms.voxel_index = ms(t);
+    report.points_d1 = index.d1.len();
+
+    let t = Instant::now();
+    let budget = cfg.sea_max_chains.map_or(Budget::UNLIMITED, Budget::quanta);
+    let occ = occlusion_check(&index, &sea_cfg, &occ_cfg, budget);
+    report.timings_ms.sea_occlusion = ms(t);
+    report.status = match &occ.status {
+        Status::Done => "Done".into(),
+        Status::BudgetExhausted => "BudgetExhausted".into(),
+        Status::Failed(e) => format!("Failed: {e}"),
+    };
+    let occ = occ.result;
+    let stem = occ.sea.stem_indices().to_vec();
+    report.stem = StemSummary {
+        points: 0,
+        sea_points: index.weight_of(&stem),
+        sea_points_d1: stem.len(),
+        eta_sp: occ.eta_sp(),
+        score: occ.score(),
+        d_adj_m: occ.d_adj_m(),
+        accepted: occ.accepted,
+        candidates: occ.sea.candidates.len(),
+    };
+    report.occluded_regions_m = occ.regions.iter().map(|r| [r.lo_m, r.hi_m]).collect();
+    report.relevant_regions_m = occ.relevant.iter().map(|r| [r.lo_m, r.hi_m]).collect();
+
+    let t = Instant::now();
+    let seg = segment_organs(&index.d1, &stem, Some(&index.weights), &seg_cfg);
+    let (labels, instances) = seg.transfer(&index.map);
+    match &kept {
+        Some(idx) => {
+            for (j, &i) in idx.iter().enumerate() {
+                report.labels[i] = labels[j];
+                report.instances[i] = instances[j];
+            }
+        }
+        None => {
+            report.labels = labels;
+            report.instances = instances;
+        }
+    }
+    report.timings_ms.segmentation = ms(t);
+    report.stem.points = seg.stem_points;
+    report.nodes = seg.nodes();
+    let summary = |c: &super::segment::OrganCluster| OrganSummary {
+        instance: c.instance,
+        points: c.points,
+        centroid_m: c.centroid_m,
+        extent_m: c.extent_m,
+    };
+    report.leaves = seg.leaves.iter().map(summary).collect();
+    report.petioles = seg.petioles.iter().map(summary).collect();
+    report.timings_ms.total = ms(t_all);
+    report
+}

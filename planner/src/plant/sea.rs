@@ -1,0 +1,503 @@
+//! Stem Extraction Algorithm, SEA (ALGORITHMS.md §3.8, Sec 5.3; errata [E15]–[E19]).
+//!
+//! Step A: `P_d1 = voxel(P, d1)` is the search cloud; start points `SSP = voxel(P_low, d2)` with
+//! `P_low = {p : z_base <= z <= z_base + h_SSR}`. Step B: gains `g_psi`, `g_d`. Step C: one greedy
+//! upward chain per start point. Step D: densification by distance to the chain *segments*
+//! ([E18]). Step E: PCA score `S = N * |e1 . z| * eta` ([E19]). Every candidate is returned.
+//!
+//! `z_base` is the lowest z of the input cloud: in `{P_i}` it is ~0 at the root (§1.3), and using
+//! the cloud's own minimum keeps SEA valid for clouds whose root sits slightly below or above 0.
+//! Heights (`h_plant`, `eta`) are measured from `z_base`.
+
+use crate::cloud::Cloud;
+use crate::outcome::{Budget, BudgetMeter, FailReason, Outcome, Status};
+use crate::pca::pca;
+use crate::spatial::{voxel_downsample, voxel_downsample_with_map, KdIndex};
+use nalgebra::{Point3, Vector3};
+
+/// SEA parameters (§4). Lengths in metres, angles in degrees.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct SeaConfig {
+    /// Search voxel `d1` (0.005 m).
+    pub d1_m: f64,
+    /// Start-point voxel `d2 > d1` (0.02 m).
+    pub d2_m: f64,
+    /// Start-search region height `h_SSR` (0.10 m).
+    pub h_ssr_m: f64,
+    /// Neighbour radius `d_adj` (0.02 m; the occlusion check overrides it, §3.9).
+    pub d_adj_m: f64,
+    /// Angle-gain cutoff `psi_th` (45 deg).
+    pub psi_th_deg: f64,
+    /// Preferred step `d_th` (0.015 m).
+    pub d_th_m: f64,
+    /// Half-width of the distance gain: `g_d = 1 - ((d - d_th)/w)^2`; the thesis's
+    /// `1 - 100 (d - d_th)^2` is `w = 0.1 m` (Eq 5.9, [E15]). Only changed when rescaling.
+    pub d_gain_half_width_m: f64,
+    /// Minimum accepted gain `g_th` (0.1).
+    pub g_th: f64,
+    /// Densification distance `d_ip` (0.005 m).
+    pub d_ip_m: f64,
+}
+
+impl Default for SeaConfig {
+    fn default() -> Self {
+        SeaConfig {
+            d1_m: 0.005,
+            d2_m: 0.02,
+            h_ssr_m: 0.10,
+            d_adj_m: 0.02,
+            psi_th_deg: 45.0,
+            d_th_m: 0.015,
+            d_gain_half_width_m: 0.1,
+            g_th: 0.1,
+            d_ip_m: 0.005,
+        }
+    }
+}
+
+impl SeaConfig {
+    /// Multiplies every length by `k` (plant-size rescaling, see `plant::scale`).
+    pub fn scaled(&self, k: f64) -> SeaConfig {
+        SeaConfig {
+            d1_m: self.d1_m * k,
+            d2_m: self.d2_m * k,
+            h_ssr_m: self.h_ssr_m * k,
+            d_adj_m: self.d_adj_m * k,
+            d_th_m: self.d_th_m * k,
+            d_gain_half_width_m: self.d_gain_half_width_m * k,
+            d_ip_m: self.d_ip_m * k,
+            ..*self
+        }
+    }
+
+    /// Angle gain `g_psi` (Eq 5.8): 1 for a vertical step, 0 at and beyond `psi_th`.
+    pub fn g_psi(&self, psi_rad: f64) -> f64 {
+        let th = self.psi_th_deg.to_radians();
+        if (0.0..th).contains(&psi_rad) {
+            let e1 = (-1.0f64).exp();
+            ((-psi_rad / th).exp() - e1) / (1.0 - e1)
+        } else {
+            0.0
+        }
+    }
+
+    /// Distance gain `g_d` (Eq 5.9, [E15]): parabola with peak 1 at `d_th`, clamped at 0,
+    /// zero for `d >= d_th + w`.
+    pub fn g_d(&self, d_m: f64) -> f64 {
+        let w = self.d_gain_half_width_m;
+        if d_m >= 0.0 && d_m < self.d_th_m + w {
+            let x = (d_m - self.d_th_m) / w;
+            (1.0 - x * x).max(0.0)
+        } else {
+            0.0
+        }
+    }
+
+    /// `g(c -> p) = g_psi * g_d` (Eq 5.10); 0 unless `p` is strictly above `c`.
+    pub fn gain(&self, c: &Point3<f64>, p: &Point3<f64>) -> f64 {
+        let v = p - c;
+        let d = v.norm();
+        if d == 0.0 || v.z <= 0.0 {
+            return 0.0;
+        }
+        let psi = (v.z / d).clamp(-1.0, 1.0).acos();
+        self.g_psi(psi) * self.g_d(d)
+    }
+}
+
+/// Step A, computed once per cloud and reused for every `d_adj` of the occlusion check.
+pub struct SeaIndex {
+    /// `P_d1` (voxel centroids, colour kept when present).
+    pub d1: Cloud,
+    /// Points of the input cloud in each `P_d1` voxel.
+    pub weights: Vec<u32>,
+    /// For each input point, its `P_d1` index (`u32::MAX` for non-finite points).
+    pub map: Vec<u32>,
+    /// Search tree over `P_d1`.
+    pub kd: KdIndex,
+    /// Start points `SSP` (d2 centroids of the start region).
+    pub start_points: Vec<Point3<f32>>,
+    /// Lowest z of the input (the root level).
+    pub z_base_m: f64,
+    /// `h_plant = max_z(P) - z_base` (Eq 5.17).
+    pub h_plant_m: f64,
+    /// The config the index was built with (`d1`, `d2`, `h_SSR`).
+    pub cfg: SeaConfig,
+}
+
+impl std::fmt::Debug for SeaIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SeaIndex")
+            .field("d1_points", &self.d1.len())
+            .field("start_points", &self.start_points.len())
+            .field("h_plant_m", &self.h_plant_m)
+            .finish()
+    }
+}
+
+impl SeaIndex {
+    /// Step A. Fails on an empty (or all non-finite) cloud.
+    pub fn build(cloud: &Cloud, cfg: &SeaConfig) -> Result<SeaIndex, FailReason> {
+        let (d1, map) = voxel_downsample_with_map(cloud, cfg.d1_m as f32);
+        if d1.is_empty() {
+            return Err(FailReason::EmptyInput);
+        }
+        let mut weights = vec![0u32; d1.len()];
+        for &m in &map {
+            if m != u32::MAX {
+                weights[m as usize] += 1;
+            }
+        }
+        let (lo, hi) = d1.bounds().ok_or(FailReason::EmptyInput)?;
+        // Bounds of P and P_d1 differ by < d1; use the exact input extremes.
+        let mut z_min = f64::INFINITY;
+        let mut z_max = f64::NEG_INFINITY;
+        for (p, &m) in cloud.points().iter().zip(&map) {
+            if m != u32::MAX {
+                z_min = z_min.min(p.z as f64);
+                z_max = z_max.max(p.z as f64);
+            }
+        }
+        if !z_min.is_finite() {
+            z_min = lo.z as f64;
+            z_max = hi.z as f64;
+        }
+        let z_top = z_min + cfg.h_ssr_m;
+        let low_idx: Vec<usize> = cloud
+            .points()
+            .iter()
+            .zip(&map)
+            .enumerate()
+            .filter(|(_, (p, &m))| m != u32::MAX && (p.z as f64) <= z_top)
+            .map(|(i, _)| i)
+            .collect();
+        let low = Cloud::from_points(low_idx.iter().map(|&i| cloud.points()[i]).collect());
+        let start_points = voxel_downsample(&low, cfg.d2_m as f32).points().to_vec();
+        let kd = KdIndex::build(d1.points());
+        Ok(SeaIndex {
+            d1,
+            weights,
+            map,
+            kd,
+            start_points,
+            z_base_m: z_min,
+            h_plant_m: (z_max - z_min).max(0.0),
+            cfg: *cfg,
+        })
+    }
+
+    /// Number of input points represented by the given `P_d1` indices.
+    pub fn weight_of(&self, d1_indices: &[usize]) -> u64 {
+        d1_indices.iter().map(|&i| self.weights[i] as u64).sum()
+    }
+}
+
+/// One chain (one start point) after densification and scoring.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StemCandidate {
+    /// The start point (a d2 centroid, not a `P_d1` point).
+    pub start_m: [f32; 3],
+    /// Chain nodes after the start, as `P_d1` indices, bottom to top.
+    pub chain: Vec<usize>,
+    /// Densified candidate: unique `P_d1` indices, ascending (Step D).
+    pub dense: Vec<usize>,
+    /// `c_m = |e1 . z_hat|` (0 when fewer than 2 points).
+    pub verticality: f64,
+    /// `eta_m = (max_z(dense) - z_base) / h_plant` (Eq 5.18, [E19]).
+    pub eta: f64,
+    /// `S_m = N_m c_m eta_m` (Eq 5.16, [E19]); 0 for candidates with `N_m < 2`.
+    pub score: f64,
+}
+
+impl StemCandidate {
+    /// Chain as positions, start point first.
+    pub fn chain_points(&self, d1: &Cloud) -> Vec<Point3<f32>> {
+        let mut v = vec![Point3::from(self.start_m)];
+        v.extend(self.chain.iter().map(|&i| d1.points()[i]));
+        v
+    }
+}
+
+/// All candidates of one SEA run plus the selection.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StemResult {
+    pub candidates: Vec<StemCandidate>,
+    /// Index of the best candidate (`argmax S`), `None` if no candidate has `N >= 2`.
+    pub best: Option<usize>,
+    pub d_adj_m: f64,
+    pub h_plant_m: f64,
+    pub z_base_m: f64,
+}
+
+impl StemResult {
+    pub fn best(&self) -> Option<&StemCandidate> {
+        self.best.map(|b| &self.candidates[b])
+    }
+    /// `eta_sp` of the selected stem (0 without one).
+    pub fn eta_sp(&self) -> f64 {
+        self.best().map_or(0.0, |c| c.eta)
+    }
+    /// Stem score `S` of the selected stem (0 without one).
+    pub fn score(&self) -> f64 {
+        self.best().map_or(0.0, |c| c.score)
+    }
+    /// Stem indices into `P_d1` (empty without a stem).
+    pub fn stem_indices(&self) -> &[usize] {
+        self.best().map_or(&[], |c| &c.dense)
+    }
+}
+
+/// Runs SEA steps B–E on a [`SeaIndex`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StemExtractor {
+    pub cfg: SeaConfig,
+}
+
+impl StemExtractor {
+    pub fn new(cfg: SeaConfig) -> Self {
+        StemExtractor { cfg }
+    }
+
+    /// Builds the index and runs SEA with `cfg.d_adj_m`. One quantum per chain.
+    pub fn extract_cloud(&self, cloud: &Cloud, budget: Budget) -> Outcome<StemResult> {
+        match SeaIndex::build(cloud, &self.cfg) {
+            Ok(index) => self.extract(&index, budget),
+            Err(e) => Outcome {
+                result: empty_result(self.cfg.d_adj_m, 0.0, 0.0),
+                status: Status::Failed(e),
+                quanta_used: 0,
+            },
+        }
+    }
+
+    /// SEA with `cfg.d_adj_m`. One quantum per chain; on exhaustion the chains grown so far are
+    /// scored and returned with `BudgetExhausted`.
+    pub fn extract(&self, index: &SeaIndex, budget: Budget) -> Outcome<StemResult> {
+        let mut meter = budget.start();
+        let result = self.extract_metered(index, self.cfg.d_adj_m, &mut meter);
+        let status = if meter.exhausted() {
+            Status::BudgetExhausted
+        } else if result.best.is_none() {
+            Status::Failed(FailReason::NotFound("no stem candidate with N >= 2".into()))
+        } else {
+            Status::Done
+        };
+        Outcome {
+            result,
+            status,
+            quanta_used: meter.used(),
+        }
+    }
+
+    /// SEA at an explicit `d_adj`, charging one quantum per chain to `meter` (shared with the
+    /// occlusion check's `d_adj` schedule).
+    pub fn extract_metered(
+        &self,
+        index: &SeaIndex,
+        d_adj_m: f64,
+        meter: &mut BudgetMeter,
+    ) -> StemResult {
+        let cfg = &self.cfg;
+        let pts = index.d1.points();
+        let mut nbrs = Vec::with_capacity(256);
+        let mut stamp = vec![0u32; pts.len()];
+        let mut candidates = Vec::with_capacity(index.start_points.len());
+        let max_steps = ((index.h_plant_m / 1e-4).ceil() as usize).max(1) + 1;
+        for (m, s) in index.start_points.iter().enumerate() {
+            if !meter.charge(1) {
+                break;
+            }
+            // Step C: greedy upward chain.
+            let mut chain = Vec::new();
+            let mut c = to64(s);
+            for _ in 0..max_steps {
+                nbrs.clear();
+                index.kd.within(&to32(&c), d_adj_m as f32, &mut nbrs);
+                let mut best: Option<usize> = None;
+                let mut best_g = 0.0;
+                for &j in &nbrs {
+                    let g = cfg.gain(&c, &to64(&pts[j]));
+                    if g < cfg.g_th || g <= 0.0 {
+                        continue;
+                    }
+                    if g > best_g || (g == best_g && best.is_some_and(|b| j < b)) {
+                        best_g = g;
+                        best = Some(j);
+                    }
+                }
+                match best {
+                    Some(j) => {
+                        chain.push(j);
+                        c = to64(&pts[j]);
+                    }
+                    None => break,
+                }
+            }
+            // Step D: densification against P_d1.
+            let mut chain_pts = Vec::with_capacity(chain.len() + 1);
+            chain_pts.push(*s);
+            chain_pts.extend(chain.iter().map(|&j| pts[j]));
+            let gen = m as u32 + 1;
+            let mut dense = densify_stamped(
+                &chain_pts, pts, &index.kd, cfg.d_ip_m, &mut stamp, gen, &mut nbrs,
+            );
+            for &j in &chain {
+                if stamp[j] != gen {
+                    stamp[j] = gen;
+                    dense.push(j);
+                }
+            }
+            dense.sort_unstable();
+            candidates.push(score_candidate(index, s, chain, dense));
+        }
+        let best = candidates
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.dense.len() >= 2)
+            .fold(None::<(usize, f64)>, |acc, (i, c)| match acc {
+                Some((_, s)) if s >= c.score => acc,
+                _ => Some((i, c.score)),
+            })
+            .map(|(i, _)| i);
+        StemResult {
+            candidates,
+            best,
+            d_adj_m,
+            h_plant_m: index.h_plant_m,
+            z_base_m: index.z_base_m,
+        }
+    }
+}
+
+fn empty_result(d_adj_m: f64, h: f64, z: f64) -> StemResult {
+    StemResult {
+        candidates: Vec::new(),
+        best: None,
+        d_adj_m,
+        h_plant_m: h,
+        z_base_m: z,
+    }
+}
+
+/// Step E (Eq 5.15–5.18, [E19]).
+fn score_candidate(
+    index: &SeaIndex,
+    s: &Point3<f32>,
+    chain: Vec<usize>,
+    dense: Vec<usize>,
+) -> StemCandidate {
+    let pts = index.d1.points();
+    let (verticality, eta) = if dense.len() >= 2 {
+        let p = pca(dense.iter().map(|&i| &pts[i]));
+        let c = p.map_or(0.0, |p| p.axes[0].dot(&Vector3::z()).abs());
+        let zmax = dense
+            .iter()
+            .map(|&i| pts[i].z as f64)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let eta = if index.h_plant_m > 0.0 {
+            ((zmax - index.z_base_m) / index.h_plant_m).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (c, eta)
+    } else {
+        (0.0, 0.0)
+    };
+    let score = if dense.len() >= 2 {
+        dense.len() as f64 * verticality * eta
+    } else {
+        0.0
+    };
+    StemCandidate {
+        start_m: [s.x, s.y, s.z],
+        chain,
+        dense,
+        verticality,
+        eta,
+        score,
+    }
+}
+
+/// Step D ([E18]): indices of `cloud` points within `d_ip` of any chain segment (projection
+/// clamped to the segment). Use it to re-densify a chain against the cloud being segmented.
+pub fn densify(
+    chain_pts: &[Point3<f32>],
+    cloud: &[Point3<f32>],
+    kd: &KdIndex,
+    d_ip_m: f64,
+) -> Vec<usize> {
+    let mut stamp = vec![0u32; cloud.len()];
+    let mut nbrs = Vec::new();
+    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, &mut stamp, 1, &mut nbrs);
+    v.sort_unstable();
+    v
+}
+
+fn densify_stamped(
+    chain_pts: &[Point3<f32>],
+    cloud: &[Point3<f32>],
+    kd: &KdIndex,
+    d_ip_m: f64,
+    stamp: &mut [u32],
+    gen: u32,
+    nbrs: &mut Vec<usize>,
+) -> Vec<usize> {
+    let mut dense = Vec::new();
+    let d2 = d_ip_m * d_ip_m;
+    for w in chain_pts.windows(2) {
+        let a = to64(&w[0]);
+        let b = to64(&w[1]);
+        let ab = b - a;
+        let len2 = ab.norm_squared();
+        let mid = Point3::from((a.coords + b.coords) * 0.5);
+        nbrs.clear();
+        kd.within(&to32(&mid), (len2.sqrt() * 0.5 + d_ip_m) as f32, nbrs);
+        for &q in nbrs.iter() {
+            if stamp[q] == gen {
+                continue;
+            }
+            let qp = to64(&cloud[q]);
+            let t = if len2 > 0.0 {
+                ((qp - a).dot(&ab) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            if (qp - (a + ab * t)).norm_squared() < d2 {
+                stamp[q] = gen;
+                dense.push(q);
+            }
+        }
+    }
+    dense
+}
+
+#[inline]
+pub(crate) fn to64(p: &Point3<f32>) -> Point3<f64> {
+    Point3::new(p.x as f64, p.y as f64, p.z as f64)
+}
+#[inline]
+pub(crate) fn to32(p: &Point3<f64>) -> Point3<f32> {
+    Point3::new(p.x as f32, p.y as f32, p.z as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gains_match_eq_5_8_and_5_9() {
+        let c = SeaConfig::default();
+        assert!((c.g_psi(0.0) - 1.0).abs() < 1e-12);
+        assert_eq!(c.g_psi(45f64.to_radians()), 0.0);
+        assert!((c.g_d(0.015) - 1.0).abs() < 1e-12);
+        assert!((c.g_d(0.03) - (1.0 - 100.0 * 0.015f64.powi(2))).abs() < 1e-12);
+        assert!((c.g_d(0.10) - 0.2775).abs() < 1e-9, "{}", c.g_d(0.10));
+        assert_eq!(c.g_d(0.115), 0.0);
+        // g_th = 0.1 <=> psi <= ~38 deg at g_d ~ 1.
+        assert!(c.g_psi(37f64.to_radians()) > 0.1 && c.g_psi(39f64.to_radians()) < 0.1);
+        let o = Point3::origin();
+        assert_eq!(c.gain(&o, &Point3::new(0.01, 0.0, 0.0)), 0.0, "not upward");
+        assert_eq!(c.gain(&o, &o), 0.0);
+    }
+}

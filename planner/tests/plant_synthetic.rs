@@ -1,0 +1,297 @@
+//! Ground-truth tests of SEA, the occlusion check, the optimizer and organ segmentation on
+//! seeded synthetic plants (issue 3, ALGORITHMS.md §3.8–§3.12).
+
+use nalgebra::{Isometry3, Point3};
+use planner::plant::occlusion::occlusion_check;
+use planner::plant::optimizer::rank_viewpoints;
+use planner::plant::pipeline::{analyze, AnalyzeConfig};
+use planner::plant::sea::{SeaConfig, SeaIndex, StemExtractor};
+use planner::plant::viewpoints::{cylinder_viewpoints, CylinderConfig};
+use planner::plant::{OcclusionConfig, OptimizerConfig, LABEL_LEAF, LABEL_PETIOLE, LABEL_STEM};
+use planner::synth::{SynthPlant, SynthPlantParams};
+use planner::{Budget, Cloud, Status};
+
+fn plant(points: usize, seed: u64) -> SynthPlant {
+    SynthPlant::generate(
+        &SynthPlantParams {
+            points,
+            ..Default::default()
+        },
+        seed,
+    )
+}
+
+/// Recall/precision of stem points, full resolution: a point is predicted stem when its P_d1
+/// voxel is in the SEA stem.
+fn stem_recall_precision(cloud: &Cloud, index: &SeaIndex, stem: &[usize]) -> (f64, f64) {
+    let mut in_stem = vec![false; index.d1.len()];
+    for &i in stem {
+        in_stem[i] = true;
+    }
+    let labels = cloud.labels().unwrap();
+    let (mut tp, mut fp, mut fn_) = (0usize, 0usize, 0usize);
+    for (i, &m) in index.map.iter().enumerate() {
+        let pred = m != u32::MAX && in_stem[m as usize];
+        let truth = labels[i] == LABEL_STEM;
+        match (pred, truth) {
+            (true, true) => tp += 1,
+            (true, false) => fp += 1,
+            (false, true) => fn_ += 1,
+            _ => {}
+        }
+    }
+    (
+        tp as f64 / (tp + fn_) as f64,
+        tp as f64 / (tp + fp).max(1) as f64,
+    )
+}
+
+#[test]
+fn sea_finds_the_stem_with_95_recall_90_precision() {
+    for seed in [1, 2, 3] {
+        let p = plant(60_000, seed);
+        let cfg = SeaConfig::default();
+        let index = SeaIndex::build(&p.cloud, &cfg).unwrap();
+        let out = StemExtractor::new(cfg).extract(&index, Budget::UNLIMITED);
+        assert_eq!(out.status, Status::Done);
+        let r = out.result;
+        assert!(r.candidates.len() > 3, "one candidate per start point");
+        let (recall, precision) = stem_recall_precision(&p.cloud, &index, r.stem_indices());
+        println!(
+            "seed {seed}: {} candidates, eta {:.3}, S {:.1}, recall {recall:.3}, precision {precision:.3}",
+            r.candidates.len(),
+            r.eta_sp(),
+            r.score()
+        );
+        assert!(recall >= 0.95, "recall {recall}");
+        assert!(precision >= 0.90, "precision {precision}");
+        assert!(r.eta_sp() >= 0.85);
+    }
+}
+
+/// SEA's densification reaches only `d_ip` from the greedy chain, which runs up one side of the
+/// stem surface: recall needs `d_ip >= stem diameter`. With the thesis `d_ip = 5 mm` a 8 mm stem
+/// is only partly captured (measured, printed); with `d_ip = 9 mm` it is captured again.
+#[test]
+fn sea_recall_needs_d_ip_at_least_the_stem_diameter() {
+    let p = SynthPlant::generate(
+        &SynthPlantParams {
+            points: 60_000,
+            stem_radius_m: 0.004,
+            ..Default::default()
+        },
+        31,
+    );
+    let mut rp = Vec::new();
+    for d_ip in [0.005, 0.009] {
+        let cfg = SeaConfig {
+            d_ip_m: d_ip,
+            ..Default::default()
+        };
+        let index = SeaIndex::build(&p.cloud, &cfg).unwrap();
+        let r = StemExtractor::new(cfg)
+            .extract(&index, Budget::UNLIMITED)
+            .result;
+        let (recall, precision) = stem_recall_precision(&p.cloud, &index, r.stem_indices());
+        println!("8 mm stem, d_ip {d_ip}: recall {recall:.3} precision {precision:.3}");
+        rp.push((recall, precision));
+    }
+    assert!(rp[0].0 < 0.95, "thin densification misses the far side");
+    assert!(rp[1].0 >= 0.95 && rp[1].1 >= 0.90, "{:?}", rp[1]);
+}
+
+#[test]
+fn sea_budget_stops_after_the_chain_quota() {
+    let p = plant(20_000, 4);
+    let cfg = SeaConfig::default();
+    let index = SeaIndex::build(&p.cloud, &cfg).unwrap();
+    let out = StemExtractor::new(cfg).extract(&index, Budget::quanta(2));
+    assert_eq!(out.status, Status::BudgetExhausted);
+    assert_eq!(out.result.candidates.len(), 2);
+}
+
+#[test]
+fn occlusion_check_finds_a_removed_6cm_band_within_one_bin() {
+    let (lo, hi) = (0.36, 0.42);
+    let params = SynthPlantParams {
+        points: 60_000,
+        stem_gap_m: Some((lo, hi)),
+        ..Default::default()
+    };
+    let p = SynthPlant::generate(&params, 11);
+    let sea = SeaConfig::default();
+    let occ_cfg = OcclusionConfig::default();
+    let index = SeaIndex::build(&p.cloud, &sea).unwrap();
+    let out = occlusion_check(&index, &sea, &occ_cfg, Budget::UNLIMITED);
+    assert_eq!(out.status, Status::Done, "{:?}", out.result.attempts);
+    let rep = out.result;
+    println!("attempts {:?}", rep.attempts);
+    println!("regions {:?}", rep.regions);
+    assert!(
+        rep.d_adj_m() > 0.06 - 1e-9,
+        "a 6 cm gap needs d_adj > 6 cm, got {}",
+        rep.d_adj_m()
+    );
+    let w = occ_cfg.bin_width_m;
+    let hit = rep
+        .relevant
+        .iter()
+        .find(|r| r.lo_m < hi && r.hi_m > lo)
+        .expect("a relevant region overlapping the band");
+    assert!((hit.lo_m - lo).abs() <= w + 1e-9, "lo {} vs {lo}", hit.lo_m);
+    assert!((hit.hi_m - hi).abs() <= w + 1e-9, "hi {} vs {hi}", hit.hi_m);
+    // The intact plant: the mu - sigma rule still flags short dips of the voxelised stem ([E21]
+    // warns about this), but none as long as the 6-bin gap.
+    let p = plant(60_000, 11);
+    let index = SeaIndex::build(&p.cloud, &sea).unwrap();
+    let rep = occlusion_check(&index, &sea, &occ_cfg, Budget::UNLIMITED).result;
+    assert!(rep.accepted);
+    assert!(
+        rep.d_adj_m() < 0.03,
+        "intact stem accepted early, d_adj {}",
+        rep.d_adj_m()
+    );
+    println!("intact: {:?}", rep.regions);
+    assert!(
+        rep.regions
+            .iter()
+            .all(|r| r.last_bin - r.first_bin + 1 <= 3),
+        "{:?}",
+        rep.regions
+    );
+}
+
+#[test]
+fn optimizer_prefers_the_unblocked_viewpoint() {
+    let (lo, hi) = (0.30, 0.36);
+    let params = SynthPlantParams {
+        points: 40_000,
+        stem_gap_m: Some((lo, hi)),
+        ..Default::default()
+    };
+    let mut p = SynthPlant::generate(&params, 5);
+    let stem: Vec<Point3<f32>> = p
+        .cloud
+        .points()
+        .iter()
+        .zip(p.cloud.labels().unwrap())
+        .filter(|(_, &l)| l == LABEL_STEM)
+        .map(|(q, _)| *q)
+        .collect();
+    let vps = cylinder_viewpoints(lo, hi, &CylinderConfig::default());
+    let poses: Vec<Isometry3<f64>> = vps.iter().map(|v| v.t_p_vp).collect();
+    let cfg = OptimizerConfig::default();
+    let before = rank_viewpoints(&p.cloud, &stem, lo, hi, &poses, &cfg, Budget::UNLIMITED).result;
+    let bi_of = |r: &[planner::plant::RankedViewpoint], c: usize| {
+        r.iter().find(|x| x.candidate == c).unwrap().blocking_index
+    };
+    // A blocking leaf: a 10 x 10 cm sheet between the gap and the viewpoint at 240 deg.
+    let az = 240f64.to_radians();
+    let (c, s) = (az.cos(), az.sin());
+    for i in 0..40 {
+        for j in 0..40 {
+            let u = -0.05 + 0.1 * i as f64 / 39.0;
+            let z = 0.28 + 0.1 * j as f64 / 39.0;
+            let (x, y) = (0.15 * c - u * s, 0.15 * s + u * c);
+            p.cloud
+                .push(Point3::new(x as f32, y as f32, z as f32))
+                .unwrap();
+        }
+    }
+    let out = rank_viewpoints(
+        &p.cloud,
+        &stem,
+        lo,
+        hi,
+        &poses,
+        &OptimizerConfig::default(),
+        Budget::UNLIMITED,
+    );
+    assert_eq!(out.status, Status::Done);
+    let ranked = out.result;
+    println!("before {before:?}\nafter {ranked:?}");
+    // Each of the 3 sight segments crosses the 2.5 mm-pitch sheet: ~12 points each.
+    assert!(
+        bi_of(&ranked, 1) >= bi_of(&before, 1) + 20,
+        "the sheet blocks 240 deg"
+    );
+    assert_eq!(ranked[0].blocking_index, 0);
+    assert_ne!(ranked[0].candidate, 1, "an unblocked viewpoint ranks first");
+    let pos = |r: &[planner::plant::RankedViewpoint], c: usize| {
+        r.iter().position(|x| x.candidate == c).unwrap()
+    };
+    assert!(
+        pos(&ranked, 1) > pos(&before, 1),
+        "the blocked viewpoint drops in the ranking"
+    );
+    for r in &ranked {
+        if r.candidate != 1 {
+            assert_eq!(
+                r.blocking_index,
+                bi_of(&before, r.candidate),
+                "other sight lines unaffected"
+            );
+        }
+    }
+    // Budget: 2 viewpoints only.
+    let out = rank_viewpoints(
+        &p.cloud,
+        &stem,
+        lo,
+        hi,
+        &poses,
+        &OptimizerConfig::default(),
+        Budget::quanta(2),
+    );
+    assert_eq!(out.status, Status::BudgetExhausted);
+    assert_eq!(out.result.len(), 2);
+}
+
+#[test]
+fn segmentation_labels_95_percent_and_counts_every_node() {
+    for seed in [21, 22] {
+        let p = plant(60_000, seed);
+        let rep = analyze(&p.cloud, &AnalyzeConfig::default());
+        let truth = p.cloud.labels().unwrap();
+        let correct = rep.labels.iter().zip(truth).filter(|(a, b)| a == b).count();
+        let acc = correct as f64 / truth.len() as f64;
+        let per = |l: u8| {
+            let n = truth.iter().filter(|&&t| t == l).count();
+            let c = rep
+                .labels
+                .iter()
+                .zip(truth)
+                .filter(|(a, &b)| b == l && **a == l)
+                .count();
+            c as f64 / n as f64
+        };
+        println!(
+            "seed {seed}: accuracy {acc:.4} stem {:.3} petiole {:.3} leaf {:.3}; nodes {} leaves {} timings {:?}",
+            per(LABEL_STEM),
+            per(LABEL_PETIOLE),
+            per(LABEL_LEAF),
+            rep.nodes,
+            rep.leaves.len(),
+            rep.timings_ms
+        );
+        assert!(acc >= 0.95, "accuracy {acc}");
+        assert_eq!(rep.nodes, p.truth.nodes.len(), "node count exact");
+        assert_eq!(rep.leaves.len(), p.truth.leaves);
+        // Leaf centroids near the true blade centres (within a leaf radius / 2).
+        for node in &p.truth.nodes {
+            let c = node.leaf_center_m;
+            let best = rep
+                .leaves
+                .iter()
+                .map(|l| {
+                    ((l.centroid_m[0] - c[0]).powi(2)
+                        + (l.centroid_m[1] - c[1]).powi(2)
+                        + (l.centroid_m[2] - c[2]).powi(2))
+                    .sqrt()
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(best < 0.03, "leaf centroid off by {best}");
+        }
+        assert!((rep.height_m - p.truth.height_m).abs() < 1e-6);
+    }
+}

@@ -100,7 +100,7 @@ mod tests {
         for vp in &v {
             let o = vp.t_p_vp.translation.vector;
             let d = vp.t_p_vp.rotation * Vector3::z();
-            let t = -o.x / d.x.abs().max(1e-12) * d.x.signum();
+            let t = (o.x * o.x + o.y * o.y).sqrt() / (d.x * d.x + d.y * d.y).sqrt();
             let hit = o + d * t;
             assert!(hit.x.abs() < 1e-9 && hit.y.abs() < 1e-9 && (hit.z - 0.30).abs() < 1e-9);
         }

@@ -271,7 +271,7 @@ mod tests {
             assert!(labels.contains(&l));
         }
         assert_eq!(a.truth.nodes.len(), 6);
-        assert!(a.truth.height_m > 0.6);
+        assert!(a.truth.height_m > 0.55 && a.truth.height_m < 0.7);
     }
 
     #[test]

@@ -113,6 +113,24 @@ impl Cloud {
         self.limit
     }
 
+    /// Reserves room for `additional` more points (growable clouds only; a bounded cloud already
+    /// holds its full capacity and never reallocates).
+    pub fn reserve(&mut self, additional: usize) {
+        if self.limit.is_some() {
+            return;
+        }
+        self.points.reserve(additional);
+        if let Some(c) = &mut self.colors {
+            c.reserve(additional);
+        }
+        if let Some(l) = &mut self.labels {
+            l.reserve(additional);
+        }
+        if let Some(i) = &mut self.instances {
+            i.reserve(additional);
+        }
+    }
+
     /// Removes every point; keeps capacity and channels (no deallocation).
     pub fn clear(&mut self) {
         self.points.clear();

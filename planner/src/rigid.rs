@@ -39,7 +39,7 @@ pub fn kabsch_from_moments(
     let v_t = svd.v_t?;
     let sv = svd.singular_values;
     let smax = sv.max();
-    if !(smax > 0.0) || sv.iter().filter(|&&x| x > smax * 1e-12).count() < 2 {
+    if smax.is_nan() || smax <= 0.0 || sv.iter().filter(|&&x| x > smax * 1e-12).count() < 2 {
         return None;
     }
     let v = v_t.transpose();

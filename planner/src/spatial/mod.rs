@@ -6,4 +6,4 @@ pub mod voxel;
 
 pub use ece::{euclidean_clusters, EceParams};
 pub use kd::KdIndex;
-pub use voxel::voxel_downsample;
+pub use voxel::{voxel_downsample, voxel_downsample_with_map};

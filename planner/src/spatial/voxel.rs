@@ -6,6 +6,9 @@ use crate::cloud::{Channels, Cloud};
 use nalgebra::Point3;
 use std::collections::HashMap;
 
+/// Per-voxel sums: position, colour, count, key.
+type VoxelAcc = ([f64; 3], [u32; 3], u32, (i32, i32, i32));
+
 /// Voxel key of a point on the absolute grid.
 #[inline]
 pub fn voxel_key(p: &Point3<f32>, leaf_m: f32) -> (i32, i32, i32) {
@@ -24,7 +27,7 @@ pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>
     let pts = cloud.points();
     let cols = cloud.colors();
     let mut acc: HashMap<(i32, i32, i32), usize> = HashMap::with_capacity(pts.len() / 4 + 1);
-    let mut sums: Vec<([f64; 3], [u32; 3], u32, (i32, i32, i32))> = Vec::new();
+    let mut sums: Vec<VoxelAcc> = Vec::new();
     let mut slot_of = vec![u32::MAX; pts.len()];
     for (i, p) in pts.iter().enumerate() {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
@@ -40,8 +43,8 @@ pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>
         s.0[1] += p.y as f64;
         s.0[2] += p.z as f64;
         if let Some(c) = cols {
-            for ch in 0..3 {
-                s.1[ch] += c[i][ch] as u32;
+            for (acc, &v) in s.1.iter_mut().zip(&c[i]) {
+                *acc += v as u32;
             }
         }
         s.2 += 1;

@@ -13,3 +13,7 @@ pub mod queues;
 pub mod report;
 pub mod safety;
 pub mod watchdog;
+pub mod mission;
+pub mod telemetry;
+pub mod camera_thread;
+pub mod planner_thread;

@@ -77,10 +77,28 @@ pub enum Job {
     /// Organ segmentation (§3.12) on the final cloud and stem.
     Segment { plant: PlantIdx },
     /// Closes the plant: writes clouds, emits the per-plant report to the report collector.
-    FinishPlant {
-        plant: PlantIdx,
-        status: PlantStatus,
-    },
+    /// Also sent for plants that failed before a workspace existed (then only the summary).
+    FinishPlant { summary: PlantSummary },
+}
+
+/// What the rt thread knows about a plant when it closes it (fixed size).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantSummary {
+    pub plant: PlantIdx,
+    pub marker_id: u32,
+    pub plant_name_index: u16,
+    pub status: PlantStatus,
+    /// `T_B_P` (Eq 6.8) when the localization succeeded.
+    pub t_b_p: Option<Isometry3<f64>>,
+    pub marker_std_m: [f64; 3],
+    pub marker_samples: u16,
+    pub stage1_views: u16,
+    pub stage2_views: u16,
+    pub stage2_rounds: u8,
+    /// Per [`crate::mission::phase::PhaseGroup`], milliseconds on the mission clock.
+    pub phase_ms: [u64; crate::mission::phase::N_GROUPS],
+    pub started: Duration,
+    pub ended: Duration,
 }
 
 impl Job {
@@ -127,6 +145,8 @@ pub enum PlantStatus {
     PlannerBudget,
     /// The arm/UGV/camera reported a fault or a watchdog fired.
     DriverFault,
+    /// The mission ended (time limit / end-mission policy) while the plant was in progress.
+    Aborted,
 }
 
 /// How a job ended (mirrors `planner::Status` without the heap-carrying reason).
@@ -174,6 +194,8 @@ pub enum Payload {
     },
     Occlusion {
         valid_stem: bool,
+        /// `eta_sp >= eta_sp_th` (§3.9).
+        meets_target: bool,
         eta_sp: f64,
         stem_score: f64,
         d_adj_m: f64,

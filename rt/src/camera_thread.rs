@@ -1,0 +1,76 @@
+//! Camera thread: ray casting / frame grabbing (tens of ms) must not run in the tick
+//! (issue 6). It takes [`CaptureRequest`]s, fills a free [`CloudPool`] frame through
+//! `Cloud::fill_with` (no allocation: the frame was made at start) and hands the handle back
+//! on the `frames` queue. Pool exhaustion is answered as `CaptureFailure::PoolExhausted`.
+
+use crate::pool::CloudPool;
+use crate::queues::{CaptureFailure, CaptureResult, Links};
+use hal::traits::DeviceError;
+use hal::{DepthCamera, FrameMeta};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Serves capture requests until `links.shutdown`.
+pub fn run_camera(mut camera: Box<dyn DepthCamera>, links: Arc<Links>, pool: Arc<CloudPool>) {
+    let cap = pool.capacity_points();
+    loop {
+        let Some(req) = links.captures.pop() else {
+            if links.shutdown.load(Ordering::Acquire) {
+                return;
+            }
+            std::thread::sleep(Duration::from_micros(100));
+            continue;
+        };
+        let t0 = Instant::now();
+        let outcome = match pool.try_acquire() {
+            None => Err(CaptureFailure::PoolExhausted),
+            Some(h) => {
+                let mut res: Result<FrameMeta, DeviceError> = Err(DeviceError::NoData);
+                {
+                    let mut frame = pool.frame(&h);
+                    frame.clear();
+                    frame.fill_with(cap, |pts, cols| {
+                        res = camera.capture(req.at, pts, cols);
+                        res.as_ref().map_or(0, |m| m.n_points)
+                    });
+                    if res.is_ok() {
+                        frame.remove_non_finite();
+                    }
+                }
+                match res {
+                    Ok(meta) => Ok((h, meta)),
+                    Err(_) => {
+                        pool.release(h);
+                        Err(CaptureFailure::Device)
+                    }
+                }
+            }
+        };
+        let r = CaptureResult {
+            seq: req.seq,
+            q: req.q,
+            outcome,
+            wall_ns: t0.elapsed().as_nanos() as u64,
+        };
+        if let Err(r) = links.frames.push(r) {
+            // Cannot happen with one outstanding capture; never lose a frame.
+            if let Ok((h, _)) = r.outcome {
+                pool.release(h);
+            }
+            links.camera_in_flight.fetch_sub(1, Ordering::AcqRel);
+        }
+    }
+}
+
+/// Spawns [`run_camera`] on a named thread.
+pub fn spawn_camera(
+    camera: Box<dyn DepthCamera>,
+    links: Arc<Links>,
+    pool: Arc<CloudPool>,
+) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("camera".into())
+        .spawn(move || run_camera(camera, links, pool))
+}

@@ -1,0 +1,1478 @@
+//! The mission state machine of the rt thread: a whole greenhouse row (ALGORITHMS.md §2, §3.13–
+//! §3.16). One [`Mission::step`] per tick reads the latest device snapshots, advances at most a
+//! few cheap state transitions, emits guarded commands and hands heavy work to the planner and
+//! camera threads. It never waits: every wait point is a [`Phase`] that polls.
+//!
+//! Allocation-free by construction: fixed-size state only (`heapless` containers, arrays), FK
+//! and a few isometry products per transition; no formatting, no logging macros.
+//!
+//! Failure branches: every one is a recorded [`Note`] + [`PlantStatus`]; where it is safe
+//! (no marker, IK failure, empty clouds, planner budget, camera fault) the mission reports the
+//! plant, brings the arm to the travel pose and continues with the next plant
+//! (`mission.on_plant_failure`). Safety violations and driver/watchdog faults go to
+//! [`Phase::SafeStop`] (zero UGV + arm StopAndClear); after a watchdog fault clears for
+//! `recovery_hold` the mission resumes with the next plant or ends (`mission.on_recovery`);
+//! after an envelope violation it ends.
+
+pub mod marker_avg;
+pub mod params;
+pub mod phase;
+
+use crate::exec::TickControl;
+use crate::pool::CloudPool;
+use crate::queues::*;
+use crate::safety::Envelope;
+use crate::telemetry::{pose7, Note, Telemetry};
+use crate::watchdog::{WatchInputs, WatchdogTrip, Watchdogs};
+use crossbeam::queue::ArrayQueue;
+use hal::{Arm, ArmCommand, ArmState, Joints, MarkerDetection, MarkerDetector, Ugv, UgvCommand};
+use hal::{UgvFeedback, VehicleState};
+use marker_avg::MarkerAverager;
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use params::{AfterFailure, MissionParams, Reaction, RegistryEntry, MAX_MARKERS};
+use phase::{Phase, N_GROUPS};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+/// What the mission talks to in one tick.
+pub struct Io<'a> {
+    pub arm: &'a mut dyn Arm,
+    pub ugv: &'a mut dyn Ugv,
+    pub detector: &'a mut dyn MarkerDetector,
+    pub links: &'a Links,
+    pub pool: &'a CloudPool,
+    pub telemetry: &'a ArrayQueue<Telemetry>,
+}
+
+/// Counted events of the run (reported at the end).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MissionCounters {
+    pub telemetry_dropped: u64,
+    pub safety_refusals: u64,
+    pub watchdog_trips: u64,
+    pub job_queue_full: u64,
+    pub capture_queue_full: u64,
+    pub capture_failures: u64,
+    pub stale_results: u64,
+    pub plants_done: u32,
+    pub plants_failed: u32,
+}
+
+/// The plant being worked on.
+#[derive(Clone, Copy, Debug)]
+struct CurPlant {
+    idx: PlantIdx,
+    marker_id: u32,
+    entry: RegistryEntry,
+    workspace: bool,
+    t_b_p: Option<Isometry3<f64>>,
+    std_m: [f64; 3],
+    samples: u16,
+    stage1_views: u16,
+    stage2_views: u16,
+    rounds: u8,
+    n_global: u32,
+    started: Duration,
+    phase_ms: [Duration; N_GROUPS],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum SafeCause {
+    Violation,
+    Fault,
+}
+
+/// Arm history ring length (for `q(tmf)` interpolation, §1.4 note).
+const ARM_HIST: usize = 128;
+
+/// The row mission.
+pub struct Mission {
+    p: MissionParams,
+    env: Envelope,
+    wd: Watchdogs,
+    virtual_clock: bool,
+    phase: Phase,
+    phase_since: Duration,
+    started: Duration,
+    running: bool,
+    next_plant_idx: PlantIdx,
+    cur: Option<CurPlant>,
+    processed: heapless::Vec<u32, MAX_MARKERS>,
+    end_after_plant: bool,
+    // devices
+    arm: Option<ArmState>,
+    ugv: Option<UgvFeedback>,
+    arm_hist: heapless::Deque<(Duration, Joints), ARM_HIST>,
+    arm_tag: u32,
+    move_tag: u32,
+    move_since: Duration,
+    move_timeout: Duration,
+    move_done_at: Option<Duration>,
+    odom_start: Option<f64>,
+    ugv_enabled: bool,
+    // detection
+    next_detect: Duration,
+    detections: heapless::Vec<MarkerDetection, 8>,
+    last_det_stamp: Option<Duration>,
+    target_marker: Option<u32>,
+    tmf: Option<(Duration, Isometry3<f64>)>,
+    avg: MarkerAverager,
+    avg_retries: u32,
+    avg_started: Duration,
+    // async work
+    job_seq: u64,
+    await_job: Option<(u64, JobKind, Duration)>,
+    job_inbox: heapless::Deque<Pending<JobResult>, 8>,
+    planner_model: ServerModel,
+    cap_seq: u64,
+    await_cap: Option<(u64, Duration)>,
+    cap_inbox: heapless::Deque<Pending<CaptureResult>, 4>,
+    camera_model: ServerModel,
+    /// A job that found the queue full, retried next tick.
+    retry_job: Option<Job>,
+    // stage state
+    view_index: u16,
+    round: u8,
+    targets: heapless::Vec<(Joints, f32), MAX_TARGETS>,
+    target_i: usize,
+    // safe stop
+    safe_cause: SafeCause,
+    fault_clear_since: Option<Duration>,
+    tripped: Option<WatchdogTrip>,
+    // logging
+    next_joint_log: Duration,
+    next_ugv_log: Duration,
+    next_counter_log: Duration,
+    pub counters: MissionCounters,
+}
+
+fn rx(a: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), a)
+}
+
+impl Mission {
+    pub fn new(p: MissionParams, env: Envelope, wd: Watchdogs, virtual_clock: bool) -> Self {
+        Mission {
+            p,
+            env,
+            wd,
+            virtual_clock,
+            phase: Phase::Init,
+            phase_since: Duration::ZERO,
+            started: Duration::ZERO,
+            running: false,
+            next_plant_idx: 0,
+            cur: None,
+            processed: heapless::Vec::new(),
+            end_after_plant: false,
+            arm: None,
+            ugv: None,
+            arm_hist: heapless::Deque::new(),
+            arm_tag: 0,
+            move_tag: 0,
+            move_since: Duration::ZERO,
+            move_timeout: Duration::ZERO,
+            move_done_at: None,
+            odom_start: None,
+            ugv_enabled: false,
+            next_detect: Duration::ZERO,
+            detections: heapless::Vec::new(),
+            last_det_stamp: None,
+            target_marker: None,
+            tmf: None,
+            avg: MarkerAverager::default(),
+            avg_retries: 0,
+            avg_started: Duration::ZERO,
+            job_seq: 0,
+            await_job: None,
+            job_inbox: heapless::Deque::new(),
+            planner_model: ServerModel::default(),
+            cap_seq: 0,
+            await_cap: None,
+            cap_inbox: heapless::Deque::new(),
+            camera_model: ServerModel::default(),
+            retry_job: None,
+            view_index: 0,
+            round: 0,
+            targets: heapless::Vec::new(),
+            target_i: 0,
+            safe_cause: SafeCause::Fault,
+            fault_clear_since: None,
+            tripped: None,
+            next_joint_log: Duration::ZERO,
+            next_ugv_log: Duration::ZERO,
+            next_counter_log: Duration::ZERO,
+            counters: MissionCounters::default(),
+        }
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+    pub fn params(&self) -> &MissionParams {
+        &self.p
+    }
+
+    /// Whether a planner job or capture is outstanding (for the virtual-clock barrier).
+    pub fn async_outstanding(&self) -> bool {
+        self.await_job.is_some() || self.await_cap.is_some()
+    }
+
+    // ------------------------------------------------------------------ plumbing
+
+    fn emit(&mut self, io: &Io, t: Telemetry) {
+        if io.telemetry.push(t).is_err() {
+            self.counters.telemetry_dropped += 1;
+        }
+    }
+
+    fn enter(&mut self, now: Duration, io: &Io, phase: Phase, note: Note) {
+        let spent = now.checked_sub(self.phase_since).unwrap_or_default();
+        let g = self.phase.group() as usize;
+        if let Some(c) = &mut self.cur {
+            c.phase_ms[g] += spent;
+        }
+        self.phase = phase;
+        self.phase_since = now;
+        let (plant, marker_id) = match &self.cur {
+            Some(c) => (Some(c.idx), Some(c.marker_id)),
+            None => (None, None),
+        };
+        self.emit(
+            io,
+            Telemetry::Phase {
+                t: now,
+                plant,
+                marker_id,
+                phase,
+                note,
+            },
+        );
+    }
+
+    /// Submits a job; `false` when the queue was full (then retried next tick).
+    fn submit(&mut self, now: Duration, io: &Io, job: Job) -> bool {
+        self.job_seq += 1;
+        let kind = job.kind();
+        match io.links.submit_job(JobMsg {
+            seq: self.job_seq,
+            job,
+        }) {
+            Ok(()) => {
+                self.await_job = Some((self.job_seq, kind, now));
+                true
+            }
+            Err(m) => {
+                self.counters.job_queue_full += 1;
+                self.retry_job = Some(m.job);
+                false
+            }
+        }
+    }
+
+    fn take_result(&mut self, now: Duration) -> Option<JobResult> {
+        if self.job_inbox.front().is_some_and(|p| p.deliver_at <= now) {
+            self.await_job = None;
+            self.job_inbox.pop_front().map(|p| p.item)
+        } else {
+            None
+        }
+    }
+
+    fn take_capture(&mut self, now: Duration) -> Option<CaptureResult> {
+        if self.cap_inbox.front().is_some_and(|p| p.deliver_at <= now) {
+            self.await_cap = None;
+            self.cap_inbox.pop_front().map(|p| p.item)
+        } else {
+            None
+        }
+    }
+
+    fn request_capture(&mut self, now: Duration, io: &Io) -> bool {
+        let Some(a) = self.arm else { return false };
+        self.cap_seq += 1;
+        if io.links.submit_capture(CaptureRequest {
+            seq: self.cap_seq,
+            at: now,
+            q: a.q_rad,
+        }) {
+            self.await_cap = Some((self.cap_seq, now));
+            true
+        } else {
+            self.counters.capture_queue_full += 1;
+            false
+        }
+    }
+
+    fn q_now(&self) -> Joints {
+        self.arm.map(|a| a.q_rad).unwrap_or(self.p.q_travel)
+    }
+
+    /// Guarded joint move. A refusal sends the mission to SafeStop and returns `false`.
+    fn command_move(&mut self, now: Duration, io: &mut Io, target: Joints, speed: f64) -> bool {
+        let from = self.q_now();
+        if let Err(v) = self.env.check_arm_move(&from, &target, speed) {
+            self.counters.safety_refusals += 1;
+            self.safe_stop(now, io, SafeCause::Violation, Note::Violation(v));
+            return false;
+        }
+        self.arm_tag += 1;
+        let cmd = ArmCommand::MoveJoints {
+            target_rad: target,
+            speed_frac: speed,
+            tag: self.arm_tag,
+        };
+        if io.arm.command(cmd).is_err() {
+            self.safe_stop(now, io, SafeCause::Fault, Note::ArmFault);
+            return false;
+        }
+        // Expected duration at the commanded speed, plus the configured margin.
+        let mut t = 0.0f64;
+        for j in 0..6 {
+            let v = speed * self.env.joint_speed_max_radps[j];
+            if v > 0.0 {
+                t = t.max((target[j] - from[j]).abs() / v);
+            }
+        }
+        self.move_tag = self.arm_tag;
+        self.move_since = now;
+        self.move_timeout = self.p.motion_timeout + Duration::from_secs_f64(t * 1.5);
+        self.move_done_at = None;
+        true
+    }
+
+    /// `true` once the last move completed and the arm has been still for `settle`.
+    /// Handles the motion timeout.
+    fn move_settled(&mut self, now: Duration, io: &mut Io) -> bool {
+        let done = self
+            .arm
+            .is_some_and(|a| a.completed_tag >= self.move_tag && !a.moving);
+        if done {
+            let at = *self.move_done_at.get_or_insert(now);
+            return now >= at + self.p.settle;
+        }
+        if now > self.move_since + self.move_timeout {
+            match self.p.motion_timeout_reaction {
+                Reaction::SafeStop | Reaction::Pause => {
+                    self.safe_stop(now, io, SafeCause::Fault, Note::MotionTimeout)
+                }
+                Reaction::AbortPlant => {
+                    let _ = io.arm.command(ArmCommand::StopAndClear);
+                    self.fail_plant(now, io, PlantStatus::DriverFault, Note::MotionTimeout);
+                }
+                Reaction::Log => {
+                    self.move_since = now;
+                    self.emit(
+                        io,
+                        Telemetry::Phase {
+                            t: now,
+                            plant: self.cur.map(|c| c.idx),
+                            marker_id: self.cur.map(|c| c.marker_id),
+                            phase: self.phase,
+                            note: Note::MotionTimeout,
+                        },
+                    );
+                }
+            }
+        }
+        false
+    }
+
+    fn camera_pose(&self, q: &Joints) -> Isometry3<f64> {
+        self.env.kin.fk(q) * self.p.t_f_c
+    }
+
+    /// Joint state at `t` by linear interpolation of the recorded history (§1.4 note).
+    fn q_at(&self, t: Duration) -> Joints {
+        let mut prev: Option<&(Duration, Joints)> = None;
+        for s in self.arm_hist.iter() {
+            if s.0 >= t {
+                return match prev {
+                    Some(p) if s.0 > p.0 => {
+                        let a = (t - p.0).as_secs_f64() / (s.0 - p.0).as_secs_f64();
+                        let mut q = [0.0; 6];
+                        for j in 0..6 {
+                            q[j] = p.1[j] + (s.1[j] - p.1[j]) * a;
+                        }
+                        q
+                    }
+                    _ => s.1,
+                };
+            }
+            prev = Some(s);
+        }
+        prev.map(|p| p.1).unwrap_or_else(|| self.q_now())
+    }
+
+    fn poll_detector(&mut self, now: Duration, io: &mut Io) -> bool {
+        if now < self.next_detect {
+            return false;
+        }
+        self.next_detect = now + self.p.detect_period;
+        if io.detector.detect(now, &mut self.detections).is_err() {
+            self.detections.clear();
+        }
+        if self.p.every_detection {
+            for i in 0..self.detections.len() {
+                let d = self.detections[i];
+                let t_b_m = self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m;
+                self.emit(
+                    io,
+                    Telemetry::Marker {
+                        t: d.stamp,
+                        id: d.id,
+                        t_c_m: pose7(&d.t_c_m),
+                        t_b_m: pose7(&t_b_m),
+                    },
+                );
+            }
+        }
+        true
+    }
+
+    fn registered_unprocessed(&self) -> Option<MarkerDetection> {
+        self.detections.iter().copied().find(|d| {
+            self.p.registry_entry(d.id).is_some() && !self.processed.contains(&d.id)
+        })
+    }
+
+    fn summary(&self, now: Duration, status: PlantStatus) -> Option<PlantSummary> {
+        let c = self.cur?;
+        let mut phase_ms = [0u64; N_GROUPS];
+        for (o, d) in phase_ms.iter_mut().zip(c.phase_ms.iter()) {
+            *o = d.as_millis() as u64;
+        }
+        Some(PlantSummary {
+            plant: c.idx,
+            marker_id: c.marker_id,
+            plant_name_index: c.entry.plant_name_index,
+            status,
+            t_b_p: c.t_b_p,
+            marker_std_m: c.std_m,
+            marker_samples: c.samples,
+            stage1_views: c.stage1_views,
+            stage2_views: c.stage2_views,
+            stage2_rounds: c.rounds,
+            phase_ms,
+            started: c.started,
+            ended: now,
+        })
+    }
+
+    /// Failure branch for the current plant: record, report, travel pose, next plant.
+    fn fail_plant(&mut self, now: Duration, io: &mut Io, status: PlantStatus, note: Note) {
+        self.counters.plants_failed += 1;
+        if self.p.after_plant_failure == AfterFailure::EndMission {
+            self.end_after_plant = true;
+        }
+        self.abandon_async(io);
+        self.enter(now, io, Phase::Report, note);
+        self.finish_plant(now, io, status);
+    }
+
+    /// Drops outstanding job/capture expectations; late answers are counted stale (frames
+    /// returned to the pool).
+    fn abandon_async(&mut self, io: &Io) {
+        self.await_job = None;
+        self.job_inbox.clear();
+        self.retry_job = None;
+        self.await_cap = None;
+        while let Some(p) = self.cap_inbox.pop_front() {
+            if let Ok((h, _)) = p.item.outcome {
+                io.pool.release(h);
+            }
+        }
+    }
+
+    fn finish_plant(&mut self, now: Duration, io: &mut Io, status: PlantStatus) {
+        if let Some(s) = self.summary(now, status) {
+            if !self.submit(now, io, Job::FinishPlant { summary: s }) {
+                // retried from `retry_job` next tick
+            }
+        }
+    }
+
+    fn safe_stop(&mut self, now: Duration, io: &mut Io, cause: SafeCause, note: Note) {
+        let _ = io.ugv.command(UgvCommand::Stop);
+        let _ = io.arm.command(ArmCommand::StopAndClear);
+        self.safe_cause = cause;
+        self.fault_clear_since = None;
+        self.enter(now, io, Phase::SafeStop, note);
+    }
+
+    fn next_plant_or_end(&mut self, now: Duration, io: &mut Io) {
+        if let Some(c) = self.cur.take() {
+            let _ = self.processed.push(c.marker_id);
+        }
+        self.counters.plants_done = self.processed.len() as u32;
+        let limit_hit = self.p.max_plants > 0 && self.processed.len() as u32 >= self.p.max_plants;
+        if limit_hit || self.end_after_plant {
+            self.enter(now, io, Phase::EndOfRow, Note::None);
+        } else {
+            self.start_drive(now, io);
+        }
+    }
+
+    fn start_drive(&mut self, now: Duration, io: &mut Io) {
+        let q = self.q_now();
+        let moving = self.arm.is_none_or(|a| a.moving);
+        let v = self.p.ugv_cruise_mps;
+        if let Err(vi) = self.env.check_ugv_motion(v, 0.0, &q, moving) {
+            self.counters.safety_refusals += 1;
+            self.safe_stop(now, io, SafeCause::Violation, Note::Violation(vi));
+            return;
+        }
+        if io
+            .ugv
+            .command(UgvCommand::Motion {
+                linear_mps: v,
+                angular_radps: 0.0,
+            })
+            .is_err()
+        {
+            self.safe_stop(now, io, SafeCause::Fault, Note::UgvFault);
+            return;
+        }
+        self.enter(now, io, Phase::DriveRow, Note::None);
+    }
+
+    fn odom_m(&self) -> f64 {
+        self.ugv
+            .map(|u| 0.5 * (u.odom_left_m + u.odom_right_m))
+            .unwrap_or(0.0)
+    }
+
+    // ------------------------------------------------------------------ inputs
+
+    fn read_inputs(&mut self, now: Duration, io: &mut Io) {
+        if let Some(a) = io.arm.state() {
+            if self.arm.is_none_or(|o| o.stamp != a.stamp) {
+                if self.arm_hist.is_full() {
+                    let _ = self.arm_hist.pop_front();
+                }
+                let _ = self.arm_hist.push_back((a.stamp, a.q_rad));
+            }
+            self.arm = Some(a);
+        }
+        if let Some(u) = io.ugv.feedback() {
+            self.ugv = Some(u);
+        }
+        while let Some(r) = io.links.results.pop() {
+            io.links.planner_in_flight.fetch_sub(1, Ordering::AcqRel);
+            match self.await_job {
+                Some((seq, _, submit)) if seq == r.seq => {
+                    let deliver_at = if self.virtual_clock {
+                        let c = &self.p.virtual_costs;
+                        let cost = c.job_fixed
+                            + Duration::from_nanos(r.quanta.saturating_mul(c.ns_per_quantum));
+                        self.planner_model.deliver_at(submit, cost)
+                    } else {
+                        now
+                    };
+                    if self
+                        .job_inbox
+                        .push_back(Pending {
+                            deliver_at,
+                            item: r,
+                        })
+                        .is_err()
+                    {
+                        self.counters.stale_results += 1;
+                    }
+                }
+                _ => {
+                    if self.virtual_clock {
+                        // Keep the worker model in step even for abandoned jobs.
+                        let c = &self.p.virtual_costs;
+                        let cost = c.job_fixed
+                            + Duration::from_nanos(r.quanta.saturating_mul(c.ns_per_quantum));
+                        let _ = self.planner_model.deliver_at(now, cost);
+                    }
+                    self.counters.stale_results += 1;
+                }
+            }
+        }
+        while let Some(f) = io.links.frames.pop() {
+            io.links.camera_in_flight.fetch_sub(1, Ordering::AcqRel);
+            match self.await_cap {
+                Some((seq, submit)) if seq == f.seq => {
+                    let deliver_at = if self.virtual_clock {
+                        self.camera_model
+                            .deliver_at(submit, self.p.virtual_costs.capture)
+                    } else {
+                        now
+                    };
+                    if let Err(p) = self.cap_inbox.push_back(Pending {
+                        deliver_at,
+                        item: f,
+                    }) {
+                        if let Ok((h, _)) = p.item.outcome {
+                            io.pool.release(h);
+                        }
+                    }
+                }
+                _ => {
+                    if let Ok((h, _)) = f.outcome {
+                        io.pool.release(h);
+                    }
+                    self.counters.stale_results += 1;
+                }
+            }
+        }
+    }
+
+    fn log_periodic(&mut self, now: Duration, io: &Io) {
+        if now >= self.next_joint_log {
+            self.next_joint_log = now + self.p.joint_log_period;
+            if let Some(a) = self.arm {
+                let flange = pose7(&self.env.kin.fk(&a.q_rad));
+                self.emit(
+                    io,
+                    Telemetry::Joint {
+                        t: now,
+                        q_rad: a.q_rad,
+                        flange,
+                        moving: a.moving,
+                    },
+                );
+            }
+        }
+        if now >= self.next_ugv_log {
+            self.next_ugv_log = now + self.p.ugv_log_period;
+            if let Some(u) = self.ugv {
+                let odom_m = self.odom_m();
+                self.emit(
+                    io,
+                    Telemetry::Ugv {
+                        t: now,
+                        linear_mps: u.linear_mps,
+                        angular_radps: u.angular_radps,
+                        odom_m,
+                    },
+                );
+            }
+        }
+        if now >= self.next_counter_log {
+            self.next_counter_log = now + self.p.summary_period;
+            let c = self.counters;
+            self.emit(
+                io,
+                Telemetry::Counters {
+                    t: now,
+                    pool_exhausted: io.pool.exhaustion_count(),
+                    jobs_full: io.links.jobs_full.load(Ordering::Relaxed),
+                    captures_full: io.links.captures_full.load(Ordering::Relaxed),
+                    telemetry_dropped: c.telemetry_dropped,
+                    safety_refusals: c.safety_refusals,
+                    watchdog_trips: c.watchdog_trips,
+                },
+            );
+        }
+    }
+
+    /// Watchdogs + device fault flags. Returns `true` when the mission step must be held.
+    fn supervise(&mut self, now: Duration, io: &mut Io) -> bool {
+        if matches!(self.phase, Phase::Done | Phase::SafeStop) {
+            return false;
+        }
+        let inputs = WatchInputs {
+            ugv_stamp: self.ugv.map(|u| u.stamp),
+            arm_stamp: self.arm.map(|a| a.stamp),
+            capture_since: self.await_cap.map(|c| c.1),
+            job_since: self.await_job.map(|j| j.2),
+        };
+        let trip = self.wd.check(now, &inputs);
+        let arm_fault = self.arm.is_some_and(|a| a.error);
+        let ugv_fault = self
+            .ugv
+            .is_some_and(|u| u.vehicle_state != VehicleState::Normal);
+        if arm_fault {
+            self.safe_stop(now, io, SafeCause::Fault, Note::ArmFault);
+            return true;
+        }
+        if ugv_fault {
+            self.safe_stop(now, io, SafeCause::Fault, Note::UgvFault);
+            return true;
+        }
+        let Some(t) = trip else {
+            self.tripped = None;
+            return false;
+        };
+        let reaction = match t {
+            WatchdogTrip::UgvFeedback { .. } | WatchdogTrip::UgvNeverSeen => self.p.reactions[0],
+            WatchdogTrip::ArmState { .. } | WatchdogTrip::ArmNeverSeen => self.p.reactions[1],
+            WatchdogTrip::CameraFrame { .. } => self.p.reactions[2],
+            WatchdogTrip::PlannerJob { .. } => self.p.reactions[3],
+        };
+        let first = self.tripped.is_none();
+        self.tripped = Some(t);
+        if first {
+            self.counters.watchdog_trips += 1;
+        }
+        match reaction {
+            Reaction::SafeStop => {
+                self.safe_stop(now, io, SafeCause::Fault, Note::Watchdog(t));
+                true
+            }
+            Reaction::Pause => true,
+            Reaction::AbortPlant => {
+                self.await_cap = None;
+                if self.cur.is_some() && self.phase != Phase::Report {
+                    let _ = io.arm.command(ArmCommand::StopAndClear);
+                    self.fail_plant(now, io, PlantStatus::DriverFault, Note::Watchdog(t));
+                } else {
+                    self.await_job = None;
+                }
+                true
+            }
+            Reaction::Log => {
+                if first {
+                    self.emit(
+                        io,
+                        Telemetry::Phase {
+                            t: now,
+                            plant: self.cur.map(|c| c.idx),
+                            marker_id: self.cur.map(|c| c.marker_id),
+                            phase: self.phase,
+                            note: Note::Watchdog(t),
+                        },
+                    );
+                }
+                false
+            }
+        }
+    }
+
+    // ------------------------------------------------------------------ the tick
+
+    /// One tick of the mission at process time `now`.
+    pub fn step(&mut self, now: Duration, io: &mut Io) -> TickControl {
+        if !self.running {
+            self.running = true;
+            self.started = now;
+            self.phase_since = now;
+            self.wd = Watchdogs::new(self.wd.limits, now);
+        }
+        self.read_inputs(now, io);
+        self.log_periodic(now, io);
+        if let Some(job) = self.retry_job.take() {
+            if !self.submit(now, io, job) {
+                return TickControl::Continue;
+            }
+        }
+        if self.supervise(now, io) {
+            return TickControl::Continue;
+        }
+        if let Some(max) = self.p.max_duration {
+            if now > self.started + max
+                && !matches!(
+                    self.phase,
+                    Phase::EndOfRow | Phase::Done | Phase::SafeStop | Phase::Report
+                )
+            {
+                self.end_after_plant = true;
+                if self.cur.is_some() {
+                    let _ = io.arm.command(ArmCommand::StopAndClear);
+                    self.fail_plant(now, io, PlantStatus::Aborted, Note::MissionTimeLimit);
+                } else {
+                    let _ = io.ugv.command(UgvCommand::Stop);
+                    self.enter(now, io, Phase::EndOfRow, Note::MissionTimeLimit);
+                }
+                return TickControl::Continue;
+            }
+        }
+        self.step_phase(now, io)
+    }
+
+    fn step_phase(&mut self, now: Duration, io: &mut Io) -> TickControl {
+        match self.phase {
+            Phase::Init => self.on_init(now, io),
+            Phase::DriveRow => self.on_drive(now, io),
+            Phase::StopUgv => {
+                if self
+                    .ugv
+                    .is_some_and(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps)
+                {
+                    let q = self.p.q_init;
+                    if self.command_move(now, io, q, self.p.move_speed_frac) {
+                        self.enter(now, io, Phase::ToQinit, Note::None);
+                    }
+                }
+            }
+            Phase::ToQinit => {
+                if self.move_settled(now, io) {
+                    let mut q = self.p.q_init;
+                    q[0] = self.p.sweep_end_j1_rad;
+                    if self.command_move(now, io, q, self.p.sweep_speed_frac) {
+                        self.tmf = None;
+                        self.enter(now, io, Phase::Sweep, Note::None);
+                    }
+                }
+            }
+            Phase::Sweep => self.on_sweep(now, io),
+            Phase::SweepStopping => {
+                if self.arm.is_some_and(|a| !a.moving) {
+                    self.plan_closer_view(now, io);
+                }
+            }
+            Phase::PlanCloserView => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                    match r.payload {
+                        Payload::Ik { q: Some(q) } => {
+                            if self.command_move(now, io, q, self.p.move_speed_frac) {
+                                self.enter(now, io, Phase::ToCloserView, Note::None);
+                            }
+                        }
+                        _ => self.fail_plant(
+                            now,
+                            io,
+                            PlantStatus::IkFailure,
+                            Note::IkInfeasible { view: 0 },
+                        ),
+                    }
+                }
+            }
+            Phase::ToCloserView => {
+                if self.move_settled(now, io) {
+                    self.avg.clear();
+                    self.avg_retries = 0;
+                    self.avg_started = now;
+                    self.last_det_stamp = None;
+                    self.enter(now, io, Phase::Averaging, Note::None);
+                }
+            }
+            Phase::Averaging => self.on_averaging(now, io),
+            Phase::BeginPlant => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                    self.view_index = 0;
+                    self.enter(now, io, Phase::Stage1Plan, Note::None);
+                    self.plan_head_on(now, io);
+                }
+            }
+            Phase::Stage1Plan => self.on_stage1_plan(now, io),
+            Phase::Stage1Move | Phase::Stage2Move => {
+                if self.move_settled(now, io) && self.request_capture(now, io) {
+                    let next = if self.phase == Phase::Stage1Move {
+                        Phase::Stage1Capture
+                    } else {
+                        Phase::Stage2Capture
+                    };
+                    self.enter(now, io, next, Note::None);
+                }
+            }
+            Phase::Stage1Capture | Phase::Stage2Capture => self.on_capture(now, io),
+            Phase::Stage1Merge => self.on_stage1_merge(now, io),
+            Phase::Occlusion => self.on_occlusion(now, io),
+            Phase::Stage2Rank => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                    self.targets.clear();
+                    if let Payload::Ranked { targets, .. } = r.payload {
+                        self.targets = targets;
+                    }
+                    self.target_i = 0;
+                    self.next_stage2_target(now, io);
+                }
+            }
+            Phase::Stage2Merge => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                    self.log_merge(now, io, &r);
+                    self.target_i += 1;
+                    self.next_stage2_target(now, io);
+                }
+            }
+            Phase::Segment => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                    self.enter(now, io, Phase::Report, Note::None);
+                    self.finish_plant(now, io, PlantStatus::Done);
+                }
+            }
+            Phase::Report => {
+                if self.await_job.is_none() && self.retry_job.is_none() && self.cur.is_none() {
+                    // nothing to report (no plant)
+                    self.to_travel(now, io);
+                } else if let Some(r) = self.take_result(now) {
+                    if r.kind == JobKind::FinishPlant {
+                        self.log_job(now, io, &r);
+                        self.to_travel(now, io);
+                    }
+                }
+            }
+            Phase::ToTravel => {
+                if self.move_settled(now, io) {
+                    self.next_plant_or_end(now, io);
+                }
+            }
+            Phase::EndOfRow => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                }
+                if self.ugv.is_none_or(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps)
+                    && self.await_job.is_none()
+                {
+                    let odom_m = self.odom_m() - self.odom_start.unwrap_or(0.0);
+                    self.enter(now, io, Phase::Done, Note::EndOfRow { odom_m });
+                }
+            }
+            Phase::SafeStop => self.on_safe_stop(now, io),
+            Phase::Done => return TickControl::Stop,
+        }
+        TickControl::Continue
+    }
+
+    fn log_job(&mut self, now: Duration, io: &Io, r: &JobResult) {
+        let wall_us = if self.virtual_clock {
+            0
+        } else {
+            r.wall_ns / 1000
+        };
+        self.emit(
+            io,
+            Telemetry::Job {
+                t: now,
+                kind: r.kind,
+                status: r.status,
+                quanta: r.quanta,
+                wall_us,
+            },
+        );
+    }
+
+    fn on_init(&mut self, now: Duration, io: &mut Io) {
+        if !self.ugv_enabled {
+            let _ = io.ugv.command(UgvCommand::EnableCanControl);
+            self.ugv_enabled = true;
+            let q = self.p.q_travel;
+            if !self.command_move(now, io, q, self.p.move_speed_frac) {
+                return;
+            }
+        }
+        if self.arm.is_none() || self.ugv.is_none() {
+            return; // watchdogs cover devices that never report
+        }
+        if self.move_settled(now, io) {
+            self.odom_start = Some(self.odom_m());
+            self.start_drive(now, io);
+        }
+    }
+
+    fn on_drive(&mut self, now: Duration, io: &mut Io) {
+        let travelled = self.odom_m() - self.odom_start.unwrap_or(0.0);
+        if travelled >= self.p.row_length_m {
+            let _ = io.ugv.command(UgvCommand::Stop);
+            self.enter(now, io, Phase::EndOfRow, Note::EndOfRow { odom_m: travelled });
+            return;
+        }
+        if self.poll_detector(now, io) {
+            if let Some(d) = self.registered_unprocessed() {
+                let _ = io.ugv.command(UgvCommand::Stop);
+                let entry = *self.p.registry_entry(d.id).expect("checked registered");
+                self.cur = Some(CurPlant {
+                    idx: self.next_plant_idx,
+                    marker_id: d.id,
+                    entry,
+                    workspace: false,
+                    t_b_p: None,
+                    std_m: [0.0; 3],
+                    samples: 0,
+                    stage1_views: 0,
+                    stage2_views: 0,
+                    rounds: 0,
+                    n_global: 0,
+                    started: now,
+                    phase_ms: [Duration::ZERO; N_GROUPS],
+                });
+                self.next_plant_idx += 1;
+                self.target_marker = Some(d.id);
+                self.enter(now, io, Phase::StopUgv, Note::None);
+            }
+        }
+    }
+
+    fn on_sweep(&mut self, now: Duration, io: &mut Io) {
+        if self.poll_detector(now, io) {
+            if let Some(d) = self.registered_unprocessed() {
+                let _ = io.arm.command(ArmCommand::StopAndClear);
+                self.tmf = Some((d.stamp, d.t_c_m));
+                if let Some(c) = &mut self.cur {
+                    if c.marker_id != d.id {
+                        c.marker_id = d.id;
+                        c.entry = *self.p.registry_entry(d.id).expect("checked registered");
+                    }
+                }
+                self.enter(now, io, Phase::SweepStopping, Note::None);
+                return;
+            }
+        }
+        if self.move_settled(now, io) {
+            self.fail_plant(now, io, PlantStatus::NoMarker, Note::None);
+        }
+    }
+
+    fn plan_closer_view(&mut self, now: Duration, io: &mut Io) {
+        let Some((stamp, t_c_m)) = self.tmf else {
+            self.fail_plant(now, io, PlantStatus::NoMarker, Note::None);
+            return;
+        };
+        let Some(c) = self.cur else { return };
+        // Eq 6.2 – 6.4.
+        let t_b_m = self.camera_pose(&self.q_at(stamp)) * t_c_m;
+        let rot = rx(-std::f64::consts::FRAC_PI_2) * rx(self.p.closer_view_pitch_rad);
+        let t_mp_cmv = Isometry3::from_parts(
+            Translation3::new(0.0, -self.p.r_cmv_m, self.p.h_cmv_m),
+            rot,
+        );
+        let t_b_cmv = t_b_m * c.entry.t_m_mprime * t_mp_cmv;
+        let seed = self.q_now();
+        self.emit(
+            io,
+            Telemetry::Marker {
+                t: stamp,
+                id: c.marker_id,
+                t_c_m: pose7(&t_c_m),
+                t_b_m: pose7(&t_b_m),
+            },
+        );
+        if self.submit(now, io, Job::IkCamera { t_b_c: t_b_cmv, seed }) {
+            self.enter(now, io, Phase::PlanCloserView, Note::None);
+        }
+    }
+
+    fn on_averaging(&mut self, now: Duration, io: &mut Io) {
+        if now > self.avg_started + self.p.averaging_timeout {
+            self.fail_plant(now, io, PlantStatus::NoMarker, Note::AveragingTimeout);
+            return;
+        }
+        if !self.poll_detector(now, io) {
+            return;
+        }
+        let Some(c) = self.cur else { return };
+        if let Some(d) = self.detections.iter().find(|d| d.id == c.marker_id) {
+            if self.last_det_stamp != Some(d.stamp) {
+                self.last_det_stamp = Some(d.stamp);
+                self.avg.push(d.t_c_m);
+            }
+        }
+        if self.avg.len() < self.p.n_avg {
+            return;
+        }
+        let Some(m) = self.avg.average() else { return };
+        let ok = m.std_m.iter().all(|s| *s <= self.p.max_position_std_m);
+        self.emit(
+            io,
+            Telemetry::Phase {
+                t: now,
+                plant: Some(c.idx),
+                marker_id: Some(c.marker_id),
+                phase: Phase::Averaging,
+                note: Note::MarkerStd {
+                    std_m: m.std_m,
+                    accepted: ok,
+                },
+            },
+        );
+        if !ok {
+            self.avg.clear();
+            self.avg_retries += 1;
+            if self.avg_retries > self.p.max_average_retries {
+                self.fail_plant(
+                    now,
+                    io,
+                    PlantStatus::MarkerUnstable,
+                    Note::MarkerStd {
+                        std_m: m.std_m,
+                        accepted: false,
+                    },
+                );
+            }
+            return;
+        }
+        // Eq 6.7 – 6.8 (the arm is still: q_still = current joints).
+        let t_b_p = self.camera_pose(&self.q_now()) * m.t_c_mavg * c.entry.t_m_p;
+        if let Some(cp) = &mut self.cur {
+            cp.t_b_p = Some(t_b_p);
+            cp.std_m = m.std_m;
+            cp.samples = m.n as u16;
+            cp.workspace = true;
+        }
+        self.emit(
+            io,
+            Telemetry::PlantPose {
+                t: now,
+                plant: c.idx,
+                marker_id: c.marker_id,
+                t_b_p: pose7(&t_b_p),
+                std_m: m.std_m,
+                samples: m.n as u16,
+            },
+        );
+        if self.submit(
+            now,
+            io,
+            Job::BeginPlant {
+                plant: c.idx,
+                marker_id: c.marker_id,
+                t_b_p,
+            },
+        ) {
+            self.enter(now, io, Phase::BeginPlant, Note::None);
+        }
+    }
+
+    fn plan_head_on(&mut self, now: Duration, io: &mut Io) {
+        let Some(c) = self.cur else { return };
+        let seed = self.q_now();
+        let _ = self.submit(
+            now,
+            io,
+            Job::HeadOnView {
+                plant: c.idx,
+                index: self.view_index,
+                seed,
+            },
+        );
+    }
+
+    fn on_stage1_plan(&mut self, now: Duration, io: &mut Io) {
+        let Some(r) = self.take_result(now) else {
+            return;
+        };
+        self.log_job(now, io, &r);
+        match r.payload {
+            Payload::HeadOn {
+                exhausted: true, ..
+            } => self.end_stage1(now, io, false),
+            Payload::HeadOn { q: Some(q), .. } => {
+                let from = self.q_now();
+                let speed = self.p.move_speed_frac;
+                if self.env.check_arm_move(&from, &q, speed).is_err() {
+                    let v = self.view_index;
+                    self.note(now, io, Note::EnvelopeSkip { view: v });
+                    self.view_index += 1;
+                    self.plan_head_on(now, io);
+                } else if self.command_move(now, io, q, speed) {
+                    self.enter(now, io, Phase::Stage1Move, Note::None);
+                }
+            }
+            _ => {
+                let v = self.view_index;
+                self.note(now, io, Note::IkInfeasible { view: v });
+                self.view_index += 1;
+                self.plan_head_on(now, io);
+            }
+        }
+    }
+
+    fn note(&mut self, now: Duration, io: &Io, note: Note) {
+        self.emit(
+            io,
+            Telemetry::Phase {
+                t: now,
+                plant: self.cur.map(|c| c.idx),
+                marker_id: self.cur.map(|c| c.marker_id),
+                phase: self.phase,
+                note,
+            },
+        );
+    }
+
+    fn on_capture(&mut self, now: Duration, io: &mut Io) {
+        let Some(f) = self.take_capture(now) else {
+            return;
+        };
+        let Some(c) = self.cur else {
+            if let Ok((h, _)) = f.outcome {
+                io.pool.release(h);
+            }
+            return;
+        };
+        let stage1 = self.phase == Phase::Stage1Capture;
+        match f.outcome {
+            Ok((frame, meta)) => {
+                let view = if stage1 {
+                    self.view_index
+                } else {
+                    self.target_i as u16
+                };
+                let stage = if stage1 { Stage::Stage1 } else { Stage::Stage2 };
+                self.emit(
+                    io,
+                    Telemetry::Capture {
+                        t: now,
+                        plant: c.idx,
+                        stage,
+                        view,
+                        seq: meta.seq,
+                        n_points: meta.n_points as u32,
+                        q_rad: f.q,
+                    },
+                );
+                let t_b_c = self.camera_pose(&f.q);
+                let job = Job::FilterAndMerge {
+                    plant: c.idx,
+                    frame,
+                    t_b_c,
+                    stage,
+                    view,
+                };
+                self.submit(now, io, job);
+                let next = if stage1 {
+                    Phase::Stage1Merge
+                } else {
+                    Phase::Stage2Merge
+                };
+                self.enter(now, io, next, Note::None);
+            }
+            Err(e) => {
+                self.counters.capture_failures += 1;
+                self.note(now, io, Note::Capture(e));
+                if stage1 {
+                    self.view_index += 1;
+                    self.enter(now, io, Phase::Stage1Plan, Note::None);
+                    self.plan_head_on(now, io);
+                } else {
+                    self.target_i += 1;
+                    self.next_stage2_target(now, io);
+                }
+            }
+        }
+    }
+
+    fn log_merge(&mut self, now: Duration, io: &Io, r: &JobResult) {
+        if let (
+            Payload::Merged {
+                height_m,
+                n_global,
+                rmsd_m,
+                ..
+            },
+            Some(c),
+        ) = (&r.payload, &mut self.cur)
+        {
+            c.n_global = *n_global;
+            if self.phase == Phase::Stage1Merge {
+                c.stage1_views += 1;
+            } else {
+                c.stage2_views += 1;
+            }
+            let t = Telemetry::Height {
+                t: now,
+                plant: c.idx,
+                view: if self.phase == Phase::Stage1Merge {
+                    self.view_index
+                } else {
+                    self.target_i as u16
+                },
+                height_m: *height_m,
+                n_global: *n_global,
+                rmsd_m: *rmsd_m,
+            };
+            self.emit(io, t);
+        }
+    }
+
+    fn on_stage1_merge(&mut self, now: Duration, io: &mut Io) {
+        let Some(r) = self.take_result(now) else {
+            return;
+        };
+        self.log_job(now, io, &r);
+        self.log_merge(now, io, &r);
+        let stop = match &r.payload {
+            Payload::Merged { stage1_stop, .. } => *stage1_stop,
+            _ => None,
+        };
+        match stop {
+            Some(s) => self.end_stage1(now, io, s == Stage1Stop::EmptyCloud),
+            None => {
+                self.view_index += 1;
+                self.enter(now, io, Phase::Stage1Plan, Note::None);
+                self.plan_head_on(now, io);
+            }
+        }
+    }
+
+    fn end_stage1(&mut self, now: Duration, io: &mut Io, empty: bool) {
+        self.note(now, io, Note::Stage1Stop { empty });
+        let Some(c) = self.cur else { return };
+        if c.n_global == 0 {
+            let status = if c.stage1_views == 0 && !empty {
+                PlantStatus::IkFailure
+            } else {
+                PlantStatus::EmptyClouds
+            };
+            self.fail_plant(now, io, status, Note::None);
+            return;
+        }
+        self.round = 0;
+        self.start_occlusion(now, io);
+    }
+
+    fn start_occlusion(&mut self, now: Duration, io: &mut Io) {
+        let Some(c) = self.cur else { return };
+        let round = self.round;
+        self.submit(now, io, Job::OcclusionCheck { plant: c.idx, round });
+        self.enter(now, io, Phase::Occlusion, Note::None);
+    }
+
+    fn on_occlusion(&mut self, now: Duration, io: &mut Io) {
+        let Some(r) = self.take_result(now) else {
+            return;
+        };
+        self.log_job(now, io, &r);
+        let Some(c) = self.cur else { return };
+        let Payload::Occlusion {
+            valid_stem,
+            meets_target,
+            eta_sp,
+            stem_score,
+            d_adj_m,
+            regions,
+            same_as_previous,
+        } = r.payload
+        else {
+            self.fail_plant(now, io, PlantStatus::PlannerBudget, Note::None);
+            return;
+        };
+        let mut arr = [(0.0f32, 0.0f32); MAX_REGIONS];
+        for (o, r) in arr.iter_mut().zip(regions.iter()) {
+            *o = *r;
+        }
+        self.emit(
+            io,
+            Telemetry::Occlusion {
+                t: now,
+                plant: c.idx,
+                round: self.round,
+                valid_stem,
+                eta_sp,
+                stem_score,
+                d_adj_m,
+                n_regions: regions.len() as u8,
+                regions: arr,
+            },
+        );
+        let success = meets_target && regions.is_empty();
+        let no_progress = self.round > 0 && same_as_previous;
+        let out_of_rounds = u32::from(self.round) >= self.p.n_round_max;
+        if success || no_progress || out_of_rounds {
+            self.note(
+                now,
+                io,
+                Note::Stage2End {
+                    success,
+                    no_progress,
+                    rounds: self.round,
+                },
+            );
+            self.start_segment(now, io);
+            return;
+        }
+        let seed = self.q_now();
+        let round = self.round;
+        self.submit(
+            now,
+            io,
+            Job::RankViewpoints {
+                plant: c.idx,
+                round,
+                seed,
+            },
+        );
+        self.enter(now, io, Phase::Stage2Rank, Note::None);
+    }
+
+    fn next_stage2_target(&mut self, now: Duration, io: &mut Io) {
+        let speed = self.p.move_speed_frac;
+        while self.target_i < self.targets.len() {
+            let q = self.targets[self.target_i].0;
+            let from = self.q_now();
+            if self.env.check_arm_move(&from, &q, speed).is_ok() {
+                if self.command_move(now, io, q, speed) {
+                    self.enter(now, io, Phase::Stage2Move, Note::None);
+                }
+                return;
+            }
+            let v = self.target_i as u16;
+            self.note(now, io, Note::EnvelopeSkip { view: v });
+            self.target_i += 1;
+        }
+        // Round finished (§3.15: re-run the check).
+        self.round += 1;
+        if let Some(c) = &mut self.cur {
+            c.rounds = self.round;
+        }
+        self.start_occlusion(now, io);
+    }
+
+    fn start_segment(&mut self, now: Duration, io: &mut Io) {
+        let Some(c) = self.cur else { return };
+        self.submit(now, io, Job::Segment { plant: c.idx });
+        self.enter(now, io, Phase::Segment, Note::None);
+    }
+
+    fn to_travel(&mut self, now: Duration, io: &mut Io) {
+        let q = self.p.q_travel;
+        if self.command_move(now, io, q, self.p.move_speed_frac) {
+            self.enter(now, io, Phase::ToTravel, Note::None);
+        }
+    }
+
+    fn on_safe_stop(&mut self, now: Duration, io: &mut Io) {
+        // Keep commanding zero motion (idempotent, non-blocking).
+        let _ = io.ugv.command(UgvCommand::Stop);
+        if let Some(r) = self.take_result(now) {
+            self.log_job(now, io, &r);
+        }
+        // Close the plant record once (no motion involved).
+        if self.cur.is_some() {
+            self.abandon_async(io);
+            self.finish_plant(now, io, PlantStatus::DriverFault);
+            if let Some(c) = self.cur.take() {
+                let _ = self.processed.push(c.marker_id);
+                self.counters.plants_failed += 1;
+            }
+        }
+        if self.safe_cause == SafeCause::Violation {
+            if self.await_job.is_none() {
+                self.enter(now, io, Phase::Done, Note::None);
+            }
+            return;
+        }
+        let inputs = WatchInputs {
+            ugv_stamp: self.ugv.map(|u| u.stamp),
+            arm_stamp: self.arm.map(|a| a.stamp),
+            capture_since: None,
+            job_since: None,
+        };
+        let healthy = self.wd.check(now, &inputs).is_none()
+            && self.arm.is_some_and(|a| !a.error && !a.moving)
+            && self
+                .ugv
+                .is_some_and(|u| u.vehicle_state == VehicleState::Normal);
+        if !healthy {
+            self.fault_clear_since = None;
+            return;
+        }
+        let since = *self.fault_clear_since.get_or_insert(now);
+        if now < since + self.p.recovery_hold || self.await_job.is_some() {
+            return;
+        }
+        match self.p.after_recovery {
+            AfterFailure::NextPlant => {
+                let _ = io.ugv.command(UgvCommand::ClearErrors);
+                let _ = io.ugv.command(UgvCommand::EnableCanControl);
+                self.to_travel(now, io);
+            }
+            AfterFailure::EndMission => self.enter(now, io, Phase::Done, Note::None),
+        }
+    }
+}
+
+/// Rotation helper re-exported for tests (closer-view orientation, Eq 6.3).
+pub fn closer_view_rotation(pitch_rad: f64) -> Rotation3<f64> {
+    (rx(-std::f64::consts::FRAC_PI_2) * rx(pitch_rad)).to_rotation_matrix()
+}

@@ -1,0 +1,124 @@
+//! Mission phases (ALGORITHMS.md §2 steps 0–9), one state per wait point, plus the failure and
+//! safe-stop states.
+
+/// One state of the mission state machine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Phase {
+    /// §2 step 0: enable the UGV, arm to the travel/search pose.
+    Init,
+    /// §2 step 1: UGV drives along the row, detections polled.
+    DriveRow,
+    /// §2 step 2: a registered unprocessed id was seen: UGV stops.
+    StopUgv,
+    /// §3.13 step 1: `move_joints(q_init)`.
+    ToQinit,
+    /// §3.13 step 2: joint-1 sweep with detection.
+    Sweep,
+    /// Arm stopping after the detection (StopAndClear).
+    SweepStopping,
+    /// §3.13 steps 3–4: closer view pose + IK (planner job).
+    PlanCloserView,
+    ToCloserView,
+    /// §3.13 step 5: wait until motionless, then average `N_avg` detections.
+    Averaging,
+    /// §3.13 step 7: plant pose known; start the plant workspace.
+    BeginPlant,
+    /// §3.14: head-on viewpoint + IK (planner job).
+    Stage1Plan,
+    Stage1Move,
+    Stage1Capture,
+    Stage1Merge,
+    /// §3.9 / §3.15: occlusion check.
+    Occlusion,
+    /// §3.10–§3.11: cylinder viewpoints, ranking, IK.
+    Stage2Rank,
+    Stage2Move,
+    Stage2Capture,
+    Stage2Merge,
+    /// §3.12.
+    Segment,
+    /// §3.16: report + clouds.
+    Report,
+    /// §2 step 9: arm back to the travel pose.
+    ToTravel,
+    /// End of row reached: UGV stopped.
+    EndOfRow,
+    /// Zero UGV motion + arm StopAndClear after a violation / fault.
+    SafeStop,
+    Done,
+}
+
+/// Groups of phases whose durations are reported per plant (`report.json` `phase_ms`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum PhaseGroup {
+    Drive,
+    Localization,
+    Stage1,
+    Stage2,
+    Segmentation,
+    Report,
+    Travel,
+    Other,
+}
+
+/// Number of [`PhaseGroup`]s.
+pub const N_GROUPS: usize = 8;
+
+pub const GROUP_NAMES: [&str; N_GROUPS] = [
+    "drive",
+    "localization",
+    "stage1",
+    "stage2",
+    "segmentation",
+    "report",
+    "travel",
+    "other",
+];
+
+impl Phase {
+    pub fn group(self) -> PhaseGroup {
+        use Phase::*;
+        match self {
+            DriveRow | StopUgv => PhaseGroup::Drive,
+            ToQinit | Sweep | SweepStopping | PlanCloserView | ToCloserView | Averaging
+            | BeginPlant => PhaseGroup::Localization,
+            Stage1Plan | Stage1Move | Stage1Capture | Stage1Merge => PhaseGroup::Stage1,
+            Occlusion | Stage2Rank | Stage2Move | Stage2Capture | Stage2Merge => PhaseGroup::Stage2,
+            Segment => PhaseGroup::Segmentation,
+            Report => PhaseGroup::Report,
+            ToTravel => PhaseGroup::Travel,
+            Init | EndOfRow | SafeStop | Done => PhaseGroup::Other,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        use Phase::*;
+        match self {
+            Init => "init",
+            DriveRow => "drive_row",
+            StopUgv => "stop_ugv",
+            ToQinit => "to_q_init",
+            Sweep => "sweep",
+            SweepStopping => "sweep_stopping",
+            PlanCloserView => "plan_closer_view",
+            ToCloserView => "to_closer_view",
+            Averaging => "averaging",
+            BeginPlant => "begin_plant",
+            Stage1Plan => "stage1_plan",
+            Stage1Move => "stage1_move",
+            Stage1Capture => "stage1_capture",
+            Stage1Merge => "stage1_merge",
+            Occlusion => "occlusion_check",
+            Stage2Rank => "stage2_rank",
+            Stage2Move => "stage2_move",
+            Stage2Capture => "stage2_capture",
+            Stage2Merge => "stage2_merge",
+            Segment => "segmentation",
+            Report => "report",
+            ToTravel => "to_travel",
+            EndOfRow => "end_of_row",
+            SafeStop => "safe_stop",
+            Done => "done",
+        }
+    }
+}

@@ -181,7 +181,7 @@ pub struct SeaAttempt {
 /// Result of [`occlusion_check`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct OcclusionReport {
-    /// The accepted SEA run, or the best (highest `eta_sp`) run seen when none was accepted.
+    /// The accepted SEA run, or the best (highest score `S`) run seen when none was accepted.
     pub sea: StemResult,
     /// True when `eta_sp >= eta_sp_th` was reached.
     pub accepted: bool,
@@ -243,7 +243,9 @@ pub fn occlusion_check(
             score: r.score(),
         });
         let ok = r.best.is_some() && r.eta_sp() >= cfg.eta_sp_th && !meter.exhausted();
-        let better = best.as_ref().is_none_or(|b| r.eta_sp() > b.eta_sp());
+        // Without an accepted stem, keep the run whose selected candidate scores highest (the
+        // SEA selection criterion itself).
+        let better = best.as_ref().is_none_or(|b| r.score() > b.score());
         if ok {
             best = Some(r);
             accepted = true;

@@ -28,6 +28,11 @@ pub struct AnalyzeConfig {
     pub length_scale: f64,
     /// SEA chain budget over the whole `d_adj` schedule (`None` = unlimited).
     pub sea_max_chains: Option<u64>,
+    /// Not in the thesis: measure the stem diameter `D` along the selected chain
+    /// ([`super::sea::estimate_stem_diameter_m`]) and, when `D > d_ip`, re-densify the chain with
+    /// `d_ip = 1.1 D` so the whole stem tube is stem (SEA's densification only reaches `d_ip`
+    /// from a chain that runs up one side of the stem). Off = thesis behaviour.
+    pub adapt_to_stem: bool,
 }
 
 impl Default for AnalyzeConfig {
@@ -39,6 +44,7 @@ impl Default for AnalyzeConfig {
             segment: SegmentConfig::default(),
             length_scale: 1.0,
             sea_max_chains: None,
+            adapt_to_stem: false,
         }
     }
 }
@@ -110,6 +116,8 @@ pub struct AnalyzeReport {
     pub status: String,
     /// Effective length scale used.
     pub length_scale: f64,
+    /// Stem diameter estimate (only with `adapt_to_stem`).
+    pub stem_diameter_m: Option<f64>,
     /// Label per input point (input order).
     #[serde(skip)]
     pub labels: Vec<u8>,
@@ -171,7 +179,17 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
         Status::Failed(e) => format!("Failed: {e}"),
     };
     let occ = occ.result;
-    let stem = occ.sea.stem_indices().to_vec();
+    let mut stem = occ.sea.stem_indices().to_vec();
+    if cfg.adapt_to_stem {
+        if let Some(best) = occ.sea.best() {
+            let d = super::sea::estimate_stem_diameter_m(&index, best, 2.0 * seg_cfg.r_pet_u_m);
+            report.stem_diameter_m = d;
+            if let Some(d) = d.filter(|&d| d > sea_cfg.d_ip_m) {
+                let chain = best.chain_points(&index.d1);
+                stem = super::sea::densify(&chain, index.d1.points(), &index.kd, 1.1 * d);
+            }
+        }
+    }
     report.stem = StemSummary {
         points: 0,
         sea_points: index.weight_of(&stem),

@@ -501,3 +501,71 @@ mod tests {
         assert_eq!(c.gain(&o, &o), 0.0);
     }
 }
+
+/// Stem thickness estimate (not in the thesis; used by the pipeline's `adapt_to_stem` option):
+/// for every chain node in the lower half of the candidate, the `P_d1` points of a horizontal
+/// slab `|dz| < d1` around the node that are connected to it (2-D links < 1.5 d1) form the stem
+/// cross-section; its largest horizontal distance from the node (the chain runs on the stem
+/// surface, so this is ~ the diameter) is taken per node, and the median over nodes returned.
+/// `None` when fewer than 3 nodes qualify.
+pub fn estimate_stem_diameter_m(
+    index: &SeaIndex,
+    cand: &StemCandidate,
+    search_radius_m: f64,
+) -> Option<f64> {
+    let pts = index.d1.points();
+    let d1 = index.cfg.d1_m;
+    let z_top = cand
+        .chain
+        .iter()
+        .map(|&i| pts[i].z as f64)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let z_half = index.z_base_m + 0.5 * (z_top - index.z_base_m);
+    let link2 = (1.5 * d1) * (1.5 * d1);
+    let mut per_node = Vec::new();
+    let mut nbrs = Vec::new();
+    for &n in &cand.chain {
+        let c = to64(&pts[n]);
+        if c.z > z_half {
+            continue;
+        }
+        nbrs.clear();
+        index.kd.within(&pts[n], search_radius_m as f32, &mut nbrs);
+        let slab: Vec<Point3<f64>> = nbrs
+            .iter()
+            .map(|&j| to64(&pts[j]))
+            .filter(|p| (p.z - c.z).abs() < d1)
+            .collect();
+        let mut seen = vec![false; slab.len()];
+        let mut queue: Vec<usize> = slab
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| (p.x - c.x).powi(2) + (p.y - c.y).powi(2) < link2)
+            .map(|(i, _)| i)
+            .collect();
+        for &q in &queue {
+            seen[q] = true;
+        }
+        let mut k = 0;
+        while k < queue.len() {
+            let a = slab[queue[k]];
+            for (j, b) in slab.iter().enumerate() {
+                if !seen[j] && (a.x - b.x).powi(2) + (a.y - b.y).powi(2) < link2 {
+                    seen[j] = true;
+                    queue.push(j);
+                }
+            }
+            k += 1;
+        }
+        let dmax = queue
+            .iter()
+            .map(|&q| ((slab[q].x - c.x).powi(2) + (slab[q].y - c.y).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        per_node.push(dmax);
+    }
+    if per_node.len() < 3 {
+        return None;
+    }
+    per_node.sort_by(f64::total_cmp);
+    Some(per_node[per_node.len() / 2])
+}

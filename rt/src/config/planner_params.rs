@@ -1,0 +1,308 @@
+//! Point-cloud algorithm parameters (ALGORITHMS.md §4 parameter table, §3.6–§3.12).
+//!
+//! Own section structs until the planner's `planner::plant::*` parameter structs land; field
+//! names carry units and follow the §4 symbols. Defaults are the §4 values.
+
+use super::validate::Validator;
+use serde::{Deserialize, Serialize};
+
+/// `[planner]`: all algorithm parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerConfig {
+    pub filter: FilterConfig,
+    pub icp: IcpConfig,
+    pub sea: SeaConfig,
+    pub occlusion: OcclusionConfig,
+    pub viewpoints: ViewpointConfig,
+    pub segmentation: SegmentationConfig,
+}
+
+/// Marker-based plant filter, §3.6.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FilterConfig {
+    /// `r_EDF`: Euclidean-distance pre-filter radius around the camera.
+    pub r_edf_m: f64,
+    /// `H_l..H_u` hue window, PCL degrees [E36].
+    pub hue_deg: [f64; 2],
+    /// `S_l..S_u`.
+    pub saturation: [f64; 2],
+    /// `V_l..V_u`.
+    pub value: [f64; 2],
+    /// ROI half-width in x of `{P_i}`.
+    pub roi_half_x_m: f64,
+    /// ROI half-width in y of `{P_i}`.
+    pub roi_half_y_m: f64,
+    /// ROI z range `[z_l, z_u]` in `{P_i}` (shelf top 1.56 m).
+    pub roi_z_m: [f64; 2],
+    /// `tol_ece`: clustering tolerance.
+    pub tol_ece_m: f64,
+    /// `N_noise`: minimum cluster size kept.
+    pub n_noise: u32,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig {
+            r_edf_m: 1.6,
+            hue_deg: [30.0, 90.0],
+            saturation: [0.15, 1.0],
+            value: [0.15, 1.0],
+            roi_half_x_m: 0.20,
+            roi_half_y_m: 0.20,
+            roi_z_m: [0.0, 1.56],
+            tol_ece_m: 0.01,
+            n_noise: 100,
+        }
+    }
+}
+
+/// ICP merging, §3.7 (Eq 6.19).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IcpConfig {
+    /// `d_icp`: correspondence distance.
+    pub d_icp_m: f64,
+    /// `iter_icp`: maximum iterations.
+    pub iter_icp: u32,
+    /// `eps`: RMSD change for convergence.
+    pub eps_m: f64,
+    /// Voxel size for de-duplicating the merged cloud (0 = keep every point).
+    pub merge_voxel_m: f64,
+}
+
+impl Default for IcpConfig {
+    fn default() -> Self {
+        IcpConfig {
+            d_icp_m: 0.01,
+            iter_icp: 50,
+            eps_m: 1e-6,
+            merge_voxel_m: 0.002,
+        }
+    }
+}
+
+/// Stem Extraction Algorithm, §3.8, and its `d_adj` growth loop of §3.9.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeaConfig {
+    /// `d1`: search voxel.
+    pub d1_m: f64,
+    /// `d2`: start-point voxel (`> d1`).
+    pub d2_m: f64,
+    /// `h_SSR`: start-search region height.
+    pub h_ssr_m: f64,
+    /// `psi_th`: angle-gain cutoff.
+    pub psi_th_deg: f64,
+    /// `d_th`: preferred step length (peak of `g_d`).
+    pub d_th_m: f64,
+    /// `g_th`: minimum accepted gain.
+    pub g_th: f64,
+    /// `d_ip`: densification distance.
+    pub d_ip_m: f64,
+    /// `d_adj` start / step / max.
+    pub d_adj_start_m: f64,
+    pub d_adj_step_m: f64,
+    pub d_adj_max_m: f64,
+    /// `eta_sp_th`: stem/plant height ratio to accept a stem.
+    pub eta_sp_th: f64,
+}
+
+impl Default for SeaConfig {
+    fn default() -> Self {
+        SeaConfig {
+            d1_m: 0.005,
+            d2_m: 0.02,
+            h_ssr_m: 0.10,
+            psi_th_deg: 45.0,
+            d_th_m: 0.015,
+            g_th: 0.1,
+            d_ip_m: 0.005,
+            d_adj_start_m: 0.02,
+            d_adj_step_m: 0.005,
+            d_adj_max_m: 0.10,
+            eta_sp_th: 0.85,
+        }
+    }
+}
+
+/// SEA-based occlusion check, §3.9, and the Stage-2 relevance filter of §3.15.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OcclusionConfig {
+    /// `w_b`: z-histogram bin width.
+    pub w_b_m: f64,
+    /// Occlusion rule: bin occluded if `n_k < mu - k_sigma * sigma` (thesis: 1).
+    pub k_sigma: f64,
+    /// `L_min`: minimum region length for re-planning.
+    pub l_min_m: f64,
+    /// `h_reach_min`: lowest reachable region centre.
+    pub h_reach_min_m: f64,
+}
+
+impl Default for OcclusionConfig {
+    fn default() -> Self {
+        OcclusionConfig {
+            w_b_m: 0.01,
+            k_sigma: 1.0,
+            l_min_m: 0.02,
+            h_reach_min_m: 0.10,
+        }
+    }
+}
+
+/// Cylinder viewpoints (§3.10) and the occlusion-free optimizer (§3.11). `r_obv` is shared
+/// with the Stage-1 head-on viewpoints (Eq 6.11).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ViewpointConfig {
+    /// `N_layer`: cylinder layers per region.
+    pub n_layer: u32,
+    /// `n_layer`: viewpoints per layer.
+    pub n_per_layer: u32,
+    /// `r_obv`: observation radius.
+    pub r_obv_m: f64,
+    /// `theta_start..theta_end` cylinder sector (degrees, azimuth in `{P_i}`).
+    pub theta_start_deg: f64,
+    pub theta_end_deg: f64,
+    /// `d_block`: blocking distance to the sight segment.
+    pub d_block_m: f64,
+    /// Boundary slab thickness for A, B.
+    pub slab_m: f64,
+    /// `r_excl`: rim exclusion around A, B, C (0 = literal thesis).
+    pub r_excl_m: f64,
+}
+
+impl Default for ViewpointConfig {
+    fn default() -> Self {
+        ViewpointConfig {
+            n_layer: 1,
+            n_per_layer: 5,
+            r_obv_m: 0.40,
+            theta_start_deg: 180.0,
+            theta_end_deg: 360.0,
+            d_block_m: 0.005,
+            slab_m: 0.01,
+            r_excl_m: 0.02,
+        }
+    }
+}
+
+/// Stem-based organ segmentation, §3.12.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SegmentationConfig {
+    /// `r_pet_l`, `r_pet_u`: petiole shell radii.
+    pub r_pet_l_m: f64,
+    pub r_pet_u_m: f64,
+    /// `tol_org`: organ clustering tolerance.
+    pub tol_org_m: f64,
+    /// `min_org`: minimum organ cluster size.
+    pub min_org: u32,
+}
+
+impl Default for SegmentationConfig {
+    fn default() -> Self {
+        SegmentationConfig {
+            r_pet_l_m: 0.015,
+            r_pet_u_m: 0.08,
+            tol_org_m: 0.01,
+            min_org: 50,
+        }
+    }
+}
+
+impl PlannerConfig {
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        v.section("filter", |v| {
+            let f = &self.filter;
+            v.positive_f("r_edf_m", f.r_edf_m, 10.0);
+            v.range_arr("hue_deg", &f.hue_deg, 0.0, 360.0);
+            v.ordered_pair("hue_deg", f.hue_deg);
+            v.range_arr("saturation", &f.saturation, 0.0, 1.0);
+            v.ordered_pair("saturation", f.saturation);
+            v.range_arr("value", &f.value, 0.0, 1.0);
+            v.ordered_pair("value", f.value);
+            v.positive_f("roi_half_x_m", f.roi_half_x_m, 2.0);
+            v.positive_f("roi_half_y_m", f.roi_half_y_m, 2.0);
+            v.range_arr("roi_z_m", &f.roi_z_m, -1.0, 5.0);
+            v.ordered_pair("roi_z_m", f.roi_z_m);
+            v.positive_f("tol_ece_m", f.tol_ece_m, 0.5);
+            v.range("n_noise", f.n_noise, 1, 1_000_000);
+        });
+        v.section("icp", |v| {
+            let c = &self.icp;
+            v.positive_f("d_icp_m", c.d_icp_m, 1.0);
+            v.range("iter_icp", c.iter_icp, 1, 10_000);
+            v.positive_f("eps_m", c.eps_m, 0.1);
+            v.range_f("merge_voxel_m", c.merge_voxel_m, 0.0, 0.1);
+        });
+        v.section("sea", |v| {
+            let s = &self.sea;
+            v.positive_f("d1_m", s.d1_m, 0.5);
+            v.positive_f("d2_m", s.d2_m, 0.5);
+            if s.d2_m <= s.d1_m {
+                v.fail("d2_m", s.d2_m, format!("must be > sea.d1_m ({})", s.d1_m));
+            }
+            v.positive_f("h_ssr_m", s.h_ssr_m, 2.0);
+            v.positive_f("psi_th_deg", s.psi_th_deg, 90.0);
+            v.positive_f("d_th_m", s.d_th_m, 0.5);
+            v.range_f("g_th", s.g_th, 0.0, 1.0);
+            v.positive_f("d_ip_m", s.d_ip_m, 0.5);
+            v.positive_f("d_adj_start_m", s.d_adj_start_m, 1.0);
+            v.positive_f("d_adj_step_m", s.d_adj_step_m, 1.0);
+            v.positive_f("d_adj_max_m", s.d_adj_max_m, 1.0);
+            if s.d_adj_max_m < s.d_adj_start_m {
+                v.fail(
+                    "d_adj_max_m",
+                    s.d_adj_max_m,
+                    format!("must be >= sea.d_adj_start_m ({})", s.d_adj_start_m),
+                );
+            }
+            v.range_f("eta_sp_th", s.eta_sp_th, 0.0, 1.0);
+        });
+        v.section("occlusion", |v| {
+            let o = &self.occlusion;
+            v.positive_f("w_b_m", o.w_b_m, 0.5);
+            v.range_f("k_sigma", o.k_sigma, 0.0, 10.0);
+            v.range_f("l_min_m", o.l_min_m, 0.0, 2.0);
+            v.range_f("h_reach_min_m", o.h_reach_min_m, 0.0, 3.0);
+        });
+        v.section("viewpoints", |v| {
+            let c = &self.viewpoints;
+            v.range("n_layer", c.n_layer, 1, 16);
+            v.range("n_per_layer", c.n_per_layer, 1, 64);
+            v.positive_f("r_obv_m", c.r_obv_m, 1.5);
+            v.range_f("theta_start_deg", c.theta_start_deg, -360.0, 720.0);
+            v.range_f("theta_end_deg", c.theta_end_deg, -360.0, 720.0);
+            if c.theta_end_deg <= c.theta_start_deg {
+                v.fail(
+                    "theta_end_deg",
+                    c.theta_end_deg,
+                    format!(
+                        "must be > viewpoints.theta_start_deg ({})",
+                        c.theta_start_deg
+                    ),
+                );
+            }
+            v.positive_f("d_block_m", c.d_block_m, 0.5);
+            v.positive_f("slab_m", c.slab_m, 0.5);
+            v.range_f("r_excl_m", c.r_excl_m, 0.0, 0.5);
+        });
+        v.section("segmentation", |v| {
+            let s = &self.segmentation;
+            v.positive_f("r_pet_l_m", s.r_pet_l_m, 1.0);
+            v.positive_f("r_pet_u_m", s.r_pet_u_m, 1.0);
+            if s.r_pet_u_m <= s.r_pet_l_m {
+                v.fail(
+                    "r_pet_u_m",
+                    s.r_pet_u_m,
+                    format!("must be > segmentation.r_pet_l_m ({})", s.r_pet_l_m),
+                );
+            }
+            v.positive_f("tol_org_m", s.tol_org_m, 0.5);
+            v.range("min_org", s.min_org, 1, 1_000_000);
+        });
+    }
+}

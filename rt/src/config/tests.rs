@@ -1,0 +1,225 @@
+//! Config loading and validation tests: good files, bad values, bad keys.
+
+use super::*;
+
+fn err_of(src: &str) -> ConfigError {
+    match Config::from_toml_str(src) {
+        Ok(_) => panic!("expected an error for:\n{src}"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn default_config_is_valid_and_round_trips() {
+    let c = Config::default();
+    c.validate().expect("default validates");
+    let s = c.to_toml_string().unwrap();
+    let back = Config::from_toml_str(&s).unwrap();
+    assert_eq!(back, c);
+}
+
+#[test]
+fn empty_file_is_the_default() {
+    assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
+}
+
+#[test]
+fn zero_rate_names_key_value_and_rule() {
+    let e = err_of("[executor]\nrate_hz = 0\n");
+    let v = e.violations();
+    assert!(
+        v.iter()
+            .any(|x| x.to_string() == "executor.rate_hz = 0: must be in 1..=5000"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unknown_key_is_a_parse_error_with_its_path() {
+    let e = err_of("[planner.sea]\nd1_m = 0.005\nd_adj_strat_m = 0.02\n");
+    match &e {
+        ConfigError::Parse {
+            key, line, message, ..
+        } => {
+            assert_eq!(key, "planner.sea.d_adj_strat_m");
+            assert_eq!(*line, 3);
+            assert!(message.contains("unknown field"), "{message}");
+        }
+        other => panic!("wrong error {other:?}"),
+    }
+    assert!(e.to_string().contains("planner.sea.d_adj_strat_m"));
+}
+
+#[test]
+fn wrong_type_and_bad_enum_name_the_key() {
+    let e = err_of("[executor]\nrate_hz = \"fast\"\n");
+    assert_eq!(e.keys(), vec!["executor.rate_hz"], "{e}");
+    let e = err_of("hal = \"robot\"\n");
+    assert_eq!(e.keys(), vec!["hal"], "{e}");
+    let e = err_of("[tm]\nmodbus_addr = \"not an address\"\n");
+    assert_eq!(e.keys(), vec!["tm.modbus_addr"], "{e}");
+}
+
+#[test]
+fn several_violations_are_all_reported() {
+    let src = r#"
+[planner.sea]
+d1_m = 0.03
+d2_m = 0.02
+eta_sp_th = 1.5
+[stage2]
+k_vp = 0
+[budgets.filter_and_merge]
+quanta = 0
+ms = 0
+"#;
+    let e = err_of(src);
+    let keys = e.keys();
+    for k in [
+        "planner.sea.d2_m",
+        "planner.sea.eta_sp_th",
+        "stage2.k_vp",
+        "budgets.filter_and_merge",
+    ] {
+        assert!(keys.contains(&k), "missing {k} in {e}");
+    }
+    assert!(
+        e.to_string()
+            .contains("planner.sea.eta_sp_th = 1.5: must be a finite number in 0..=1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn marker_registry_rules_use_array_indices() {
+    let src = r#"
+hal = "real"
+clock = "real"
+[pools]
+frame_capacity_points = 921600
+[[markers]]
+id = 3
+plant = "p1"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+[[markers]]
+id = 3
+plant = "p2"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2], quat_xyzw = [0.0, 0.0, 0.0, 2.0] }
+"#;
+    let e = err_of(src);
+    let keys = e.keys();
+    assert!(keys.contains(&"markers[1].id"), "{e}");
+    assert!(keys.contains(&"markers[1].t_m_p.quat_xyzw"), "{e}");
+    assert!(!keys.iter().any(|k| k.starts_with("markers[0]")), "{e}");
+}
+
+#[test]
+fn real_hal_rules() {
+    // virtual clock with real hardware, and no markers
+    let e = err_of("hal = \"real\"\n[pools]\nframe_capacity_points = 921600\n");
+    let keys = e.keys();
+    assert!(keys.contains(&"clock"), "{e}");
+    assert!(keys.contains(&"markers"), "{e}");
+    // loopback must stay on 127.0.0.1
+    let e = err_of(
+        "hal = \"loopback\"\nclock = \"real\"\n[pools]\nframe_capacity_points = 921600\n[tm]\nmodbus_addr = \"10.0.0.2:502\"\nlisten_node_addr = \"127.0.0.1:0\"\n[can]\ntransport = \"cannelloni\"\n",
+    );
+    assert!(e.keys().contains(&"tm.modbus_addr"), "{e}");
+}
+
+#[test]
+fn safety_rules() {
+    let src = r#"
+[safety]
+joint_limits_deg = [[-270.0, 270.0], [-180.0, 180.0], [-200.0, 155.0], [-180.0, 180.0], [-180.0, 180.0], [-270.0, 270.0]]
+travel_pose_deg = [0.0, 0.0, 0.0, 0.0, 0.0, 268.0]
+keep_out = [{ name = "wall", min_m = [0.0, 1.0, 0.0], max_m = [1.0, 0.5, 1.0] }]
+[watchdogs]
+ugv_feedback = { limit_ms = 600, reaction = "safe_stop" }
+"#;
+    let e = err_of(src);
+    let keys = e.keys();
+    for k in [
+        "safety.joint_limits_deg[2]",
+        "safety.travel_pose_deg",
+        "safety.keep_out[0].max_m",
+        "watchdogs.ugv_feedback.limit_ms",
+    ] {
+        assert!(keys.contains(&k), "missing {k} in {e}");
+    }
+}
+
+#[test]
+fn bad_reaction_is_parse_error() {
+    let e = err_of("[watchdogs]\narm_state = { limit_ms = 100, reaction = \"panic\" }\n");
+    assert!(matches!(e, ConfigError::Parse { .. }), "{e}");
+    assert!(e.keys()[0].starts_with("watchdogs.arm_state"), "{e}");
+}
+
+#[test]
+fn job_budget_drops_wall_clock_when_deterministic() {
+    let b = JobBudget::new(500, 20);
+    let d = b.to_budget(true);
+    assert_eq!(d.max_quanta, Some(500));
+    assert_eq!(d.max_duration, None);
+    let r = b.to_budget(false);
+    assert_eq!(r.max_duration, Some(std::time::Duration::from_millis(20)));
+}
+
+#[test]
+fn io_error_names_the_path() {
+    let e = load("/nonexistent/phenobot.toml").unwrap_err();
+    assert!(matches!(e, ConfigError::Io { .. }));
+    assert!(e.to_string().contains("/nonexistent/phenobot.toml"));
+}
+
+/// Every shipped file in `config/` loads and validates.
+#[test]
+fn every_shipped_config_file_is_valid() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../config");
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).expect("config dir") {
+        let p = entry.unwrap().path();
+        if p.extension().is_some_and(|e| e == "toml") {
+            let c = load(&p).unwrap_or_else(|e| panic!("{e}"));
+            // the effective config re-parses to the same values
+            let back = Config::from_toml_str(&c.to_toml_string().unwrap()).unwrap();
+            assert_eq!(back, c, "{}", p.display());
+            n += 1;
+        }
+    }
+    assert!(
+        n >= 3,
+        "expected default, real template and loopback configs, found {n}"
+    );
+}
+
+#[test]
+#[ignore]
+fn print_default_toml() {
+    println!("{}", Config::default().to_toml_string().unwrap());
+}
+
+#[test]
+fn default_toml_equals_builtin_default() {
+    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml");
+    assert_eq!(load(p).unwrap(), Config::default());
+}
+
+#[test]
+fn check_config_summarises_a_good_file_and_rejects_a_bad_one() {
+    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/tm5-900-real.toml");
+    let s = check_config(p).unwrap();
+    assert!(s.contains("ok") && s.contains("Real"), "{s}");
+    let dir = std::env::temp_dir().join(format!("phenobot-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[stage2]\nn_round_max = 1000\n").unwrap();
+    let e = check_config(&bad).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("bad.toml") && msg.contains("stage2.n_round_max = 1000: must be in 0..=100"),
+        "{msg}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -7,14 +7,35 @@ use crate::pool::CloudPool;
 use crate::queues::{CaptureFailure, CaptureResult, Links};
 use hal::traits::DeviceError;
 use hal::{DepthCamera, FrameMeta};
+use planner::Cloud;
+
+/// Something that fills a pool frame (camera optical frame `{C}`, metres).
+pub trait FrameSource: Send {
+    /// Captures into `frame` (cleared by the caller, fixed capacity).
+    fn capture_into(&mut self, at: Duration, frame: &mut Cloud) -> Result<FrameMeta, DeviceError>;
+}
+
+/// Any [`DepthCamera`] as a [`FrameSource`] (points + colours through `Cloud::fill_with`).
+pub struct CameraSource<C: DepthCamera>(pub C);
+
+impl<C: DepthCamera> FrameSource for CameraSource<C> {
+    fn capture_into(&mut self, at: Duration, frame: &mut Cloud) -> Result<FrameMeta, DeviceError> {
+        let cap = frame.limit().unwrap_or(0);
+        let mut res: Result<FrameMeta, DeviceError> = Err(DeviceError::NoData);
+        frame.fill_with(cap, |pts, cols| {
+            res = self.0.capture(at, pts, cols);
+            res.as_ref().map_or(0, |m| m.n_points)
+        });
+        res
+    }
+}
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Serves capture requests until `links.shutdown`.
-pub fn run_camera(mut camera: Box<dyn DepthCamera>, links: Arc<Links>, pool: Arc<CloudPool>) {
-    let cap = pool.capacity_points();
+pub fn run_camera(mut camera: Box<dyn FrameSource>, links: Arc<Links>, pool: Arc<CloudPool>) {
     loop {
         let Some(req) = links.captures.pop() else {
             if links.shutdown.load(Ordering::Acquire) {
@@ -27,18 +48,15 @@ pub fn run_camera(mut camera: Box<dyn DepthCamera>, links: Arc<Links>, pool: Arc
         let outcome = match pool.try_acquire() {
             None => Err(CaptureFailure::PoolExhausted),
             Some(h) => {
-                let mut res: Result<FrameMeta, DeviceError> = Err(DeviceError::NoData);
-                {
+                let res = {
                     let mut frame = pool.frame(&h);
                     frame.clear();
-                    frame.fill_with(cap, |pts, cols| {
-                        res = camera.capture(req.at, pts, cols);
-                        res.as_ref().map_or(0, |m| m.n_points)
-                    });
+                    let res = camera.capture_into(req.at, &mut frame);
                     if res.is_ok() {
                         frame.remove_non_finite();
                     }
-                }
+                    res
+                };
                 match res {
                     Ok(meta) => Ok((h, meta)),
                     Err(_) => {
@@ -59,14 +77,15 @@ pub fn run_camera(mut camera: Box<dyn DepthCamera>, links: Arc<Links>, pool: Arc
             if let Ok((h, _)) = r.outcome {
                 pool.release(h);
             }
-            links.camera_in_flight.fetch_sub(1, Ordering::AcqRel);
         }
+        // Answered: the virtual-clock barrier may advance (`Links::wait_all_answered`).
+        links.camera_in_flight.fetch_sub(1, Ordering::AcqRel);
     }
 }
 
 /// Spawns [`run_camera`] on a named thread.
 pub fn spawn_camera(
-    camera: Box<dyn DepthCamera>,
+    camera: Box<dyn FrameSource>,
     links: Arc<Links>,
     pool: Arc<CloudPool>,
 ) -> std::io::Result<JoinHandle<()>> {

@@ -486,6 +486,8 @@ pub fn run_planner(mut worker: PlannerWorker, links: Arc<Links>, pool: Arc<Cloud
                 r = Some(x);
             }
         }
+        // Answered: the virtual-clock barrier may advance (`Links::wait_all_answered`).
+        links.planner_in_flight.fetch_sub(1, Ordering::AcqRel);
     }
 }
 

@@ -9,6 +9,8 @@
 //!     grid is kept and no burst of back-to-back ticks follows a stall.
 //!   - `CatchUp`: every missed tick runs back-to-back until the schedule is met again (use when
 //!     each tick must see every period, e.g. for integrating simulations in real time).
+//!   - `Realign`: the next deadline is `now + period` (the grid phase is lost; the dropped
+//!     periods are counted in `skipped_ticks`).
 //! * Fixed-bucket histograms of tick lateness (wake-up time minus deadline, on the process clock)
 //!   and tick work time (measured with the monotonic `Instant`, so it is real CPU-side work also
 //!   on the virtual clock).
@@ -32,6 +34,7 @@ pub enum SkipPolicy {
     #[default]
     SkipMissed,
     CatchUp,
+    Realign,
 }
 
 /// Whether the executor keeps running.
@@ -112,11 +115,18 @@ impl<'c> Executor<'c> {
             let after = self.clock.now();
             if after > next {
                 self.stats.overruns += 1;
-                if self.policy == SkipPolicy::SkipMissed {
-                    let behind = (after - next).as_nanos() / self.period.as_nanos().max(1);
-                    let skip = behind as u64 + 1;
-                    self.stats.skipped_ticks += skip;
-                    next += self.period * skip as u32;
+                let behind = (after - next).as_nanos() / self.period.as_nanos().max(1);
+                match self.policy {
+                    SkipPolicy::SkipMissed => {
+                        let skip = behind as u64 + 1;
+                        self.stats.skipped_ticks += skip;
+                        next += self.period * skip as u32;
+                    }
+                    SkipPolicy::Realign => {
+                        self.stats.skipped_ticks += behind as u64 + 1;
+                        next = after + self.period;
+                    }
+                    SkipPolicy::CatchUp => {}
                 }
             }
             body.before_advance(next);

@@ -558,7 +558,6 @@ impl Mission {
             self.ugv = Some(u);
         }
         while let Some(r) = io.links.results.pop() {
-            io.links.planner_in_flight.fetch_sub(1, Ordering::AcqRel);
             match self.await_job {
                 Some((seq, _, submit)) if seq == r.seq => {
                     let deliver_at = if self.virtual_clock {
@@ -593,7 +592,6 @@ impl Mission {
             }
         }
         while let Some(f) = io.links.frames.pop() {
-            io.links.camera_in_flight.fetch_sub(1, Ordering::AcqRel);
             match self.await_cap {
                 Some((seq, submit)) if seq == f.seq => {
                     let deliver_at = if self.virtual_clock {

@@ -1,0 +1,149 @@
+//! Hardware selection (`hal = "sim" | "real" | "loopback"`): builds the devices the rt thread
+//! and the camera thread talk to. `sim` builds the simulated greenhouse row of `hal::sim` (issue
+//! 5); its marker registry comes from the simulated world (the boards it mounted), and its frames
+//! carry per-point ground-truth organ labels in the label channel (evaluation only).
+//! `real` / `loopback` are wired by the driver / hil issues (not yet: a typed error says so).
+
+use crate::camera_thread::FrameSource;
+use crate::mission::params::{RegistryEntry, MAX_MARKERS};
+use hal::sim::{CameraMount, SimArm, SimDepthCamera, SimMarkerDetector, SimShared, SimUgv, SimWorld};
+use hal::traits::DeviceError;
+use hal::{Arm, DepthCamera, FrameMeta, MarkerDetector, Ugv};
+use nalgebra::Isometry3;
+use planner::Cloud;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Why a rig could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum RigError {
+    #[error("hal = \"{0}\" is not wired into phenobot yet (only \"sim\" is); see the driver / hil issues")]
+    NotWired(&'static str),
+    #[error("the simulated world has no plant on the aisle side")]
+    NoPlants,
+}
+
+/// Ground truth of one simulated plant (for the report's comparison).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PlantTruthSummary {
+    pub marker_id: u32,
+    pub plant_index: usize,
+    pub height_m: f64,
+    pub nodes: usize,
+    pub leaf_count: usize,
+}
+
+/// The devices of one run.
+pub struct Rig {
+    pub arm: Box<dyn Arm>,
+    pub ugv: Box<dyn Ugv>,
+    pub detector: Box<dyn MarkerDetector>,
+    pub camera: Box<dyn FrameSource>,
+    pub registry: heapless::Vec<RegistryEntry, MAX_MARKERS>,
+    /// Names of the plants (index = `RegistryEntry::plant_name_index`).
+    pub plant_names: Vec<String>,
+    /// Hand-eye the control process uses (sim: the nominal one of the mount).
+    pub t_f_c: Isometry3<f64>,
+    pub truth: Vec<PlantTruthSummary>,
+    pub frame_points: usize,
+}
+
+/// The simulated camera as a frame source that also writes ground-truth labels/instances.
+pub struct SimCameraSource {
+    cam: SimDepthCamera,
+}
+
+impl FrameSource for SimCameraSource {
+    fn capture_into(&mut self, at: Duration, frame: &mut Cloud) -> Result<FrameMeta, DeviceError> {
+        let cap = frame.limit().unwrap_or(self.cam.max_points());
+        let mut res: Result<FrameMeta, DeviceError> = Err(DeviceError::NoData);
+        let cam = &mut self.cam;
+        frame.fill_with(cap, |pts, cols| {
+            res = cam.capture(at, pts, cols);
+            res.as_ref().map_or(0, |m| m.n_points)
+        });
+        let truth = self.cam.last_truth();
+        if let Some(l) = frame.labels_mut() {
+            for (o, t) in l.iter_mut().zip(truth.iter()) {
+                *o = t.class as u8;
+            }
+        }
+        if let Some(ins) = frame.instances_mut() {
+            for (o, t) in ins.iter_mut().zip(truth.iter()) {
+                *o = t.instance_id();
+            }
+        }
+        res
+    }
+}
+
+/// Builds the simulated rig from the hal sim config and a seed.
+pub fn sim_rig(sim: &hal::sim::SimConfig, seed: u64, max_plants: usize) -> Result<Rig, RigError> {
+    let world = Arc::new(SimWorld::new(&sim.world, &sim.plant, seed));
+    let shared = Arc::new(SimShared::new(sim.arm.q_start_rad, sim.ugv.start_xy_yaw));
+    let mount = CameraMount::from_config(sim);
+    let arm = SimArm::new(shared.clone(), &sim.arm);
+    let ugv = SimUgv::new(shared.clone(), &sim.ugv);
+    let cam = SimDepthCamera::new(
+        world.clone(),
+        shared.clone(),
+        mount.clone(),
+        &sim.camera,
+        seed ^ 0x0CA3,
+    );
+    let intr = cam.intrinsics();
+    let frame_points = cam.max_points();
+    let detector = SimMarkerDetector::new(
+        world.clone(),
+        shared.clone(),
+        mount.clone(),
+        &sim.markers,
+        intr,
+        sim.camera.min_range_m,
+        seed ^ 0x3A4C,
+    );
+    let mut registry = heapless::Vec::new();
+    let mut names = Vec::new();
+    let mut truth = Vec::new();
+    // Aisle-side plants in driving order (+x).
+    let mut aisle: Vec<_> = world
+        .plants()
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.side == 0)
+        .collect();
+    aisle.sort_by(|a, b| a.1.t_g_p.translation.x.total_cmp(&b.1.t_g_p.translation.x));
+    for (i, p) in aisle.into_iter().take(max_plants.min(MAX_MARKERS)) {
+        let Some(m) = world.marker(p.marker_id) else {
+            continue;
+        };
+        let _ = registry.push(RegistryEntry {
+            marker_id: m.id,
+            plant_name_index: names.len() as u16,
+            t_m_p: m.t_m_p,
+            t_m_mprime: Isometry3::identity(),
+        });
+        names.push(format!("plant_{i:02}"));
+        truth.push(PlantTruthSummary {
+            marker_id: m.id,
+            plant_index: i,
+            height_m: p.truth.height_m,
+            nodes: p.truth.node_count,
+            leaf_count: p.truth.leaf_count,
+        });
+    }
+    if registry.is_empty() {
+        return Err(RigError::NoPlants);
+    }
+    Ok(Rig {
+        arm: Box::new(arm),
+        ugv: Box::new(ugv),
+        detector: Box::new(detector),
+        camera: Box::new(SimCameraSource { cam }),
+        registry,
+        plant_names: names,
+        t_f_c: mount.t_f_c_nominal,
+        truth,
+        frame_points,
+    })
+}

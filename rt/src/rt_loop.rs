@@ -1,0 +1,60 @@
+//! The tick body of the rt thread: steps the (simulated) devices in lock-step, runs one mission
+//! step, and — on the virtual clock only — holds virtual time between ticks until the workers
+//! have answered (see `crate::queues` "Deterministic delivery").
+
+use crate::exec::{TickBody, TickControl};
+use crate::mission::{Io, Mission};
+use crate::pool::CloudPool;
+use crate::queues::Links;
+use crate::telemetry::Telemetry;
+use crossbeam::queue::ArrayQueue;
+use hal::{Arm, MarkerDetector, Ugv};
+use std::time::Duration;
+
+/// Devices + mission + links of the rt thread.
+pub struct RtLoop<'a> {
+    pub mission: Mission,
+    pub arm: &'a mut dyn Arm,
+    pub ugv: &'a mut dyn Ugv,
+    pub detector: &'a mut dyn MarkerDetector,
+    pub links: &'a Links,
+    pub pool: &'a CloudPool,
+    pub telemetry: &'a ArrayQueue<Telemetry>,
+    pub virtual_clock: bool,
+}
+
+impl TickBody for RtLoop<'_> {
+    fn tick(&mut self, now: Duration, _k: u64) -> TickControl {
+        self.arm.step(now);
+        self.ugv.step(now);
+        let mut io = Io {
+            arm: &mut *self.arm,
+            ugv: &mut *self.ugv,
+            detector: &mut *self.detector,
+            links: self.links,
+            pool: self.pool,
+            telemetry: self.telemetry,
+        };
+        self.mission.step(now, &mut io)
+    }
+
+    fn before_advance(&mut self, _next: Duration) {
+        if !self.virtual_clock {
+            return;
+        }
+        self.links.wait_all_answered();
+        // Never drop telemetry on the virtual clock (drops would make logs differ run to run):
+        // let the logger catch up when the queue is half full.
+        let cap = self.telemetry.capacity();
+        if self.telemetry.len() > cap / 2 {
+            while self.telemetry.len() > cap / 8
+                && !self
+                    .links
+                    .shutdown
+                    .load(std::sync::atomic::Ordering::Acquire)
+            {
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        }
+    }
+}

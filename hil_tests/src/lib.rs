@@ -1,1 +1,33 @@
-//! placeholder
+//! Hardware-in-the-loop test rig for phenobot (issue 7): mock CAN / Modbus / Listen Node peers
+//! that the real `hal` drivers talk to over loopback, scripted fault plans, and the scenario
+//! tests under `tests/`.
+//!
+//! - [`mock_tm`]: a TM5-900 peer (Modbus TCP status server + Listen Node server).
+//! - [`mock_ugv`]: an AgileX protocol-V2 UGV peer over cannelloni UDP (or SocketCAN).
+//! - [`fault_plan`]: scripted faults (drop, delay, stall, corrupt, disconnect, e-stop, ...).
+//!
+//! The library depends on `hal` only, so the control process can link it for
+//! `hal = "loopback"`.
+
+pub mod fault_plan;
+pub mod mock_tm;
+pub mod mock_ugv;
+pub mod stats;
+
+pub use fault_plan::{Channel, Corruption, Fault, FaultEvent, FaultPlan, FaultSchedule};
+pub use mock_tm::{MockTm, MockTmConfig, MockTmHandle};
+pub use mock_ugv::{MockUgv, MockUgvConfig, MockUgvHandle};
+
+/// Errors starting a mock peer.
+#[derive(Debug, thiserror::Error)]
+pub enum MockError {
+    #[error("cannot bind {addr}: {source}")]
+    Bind {
+        addr: std::net::SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("mock config: {0}")]
+    Config(String),
+    #[error("mock I/O: {0}")]
+    Io(std::io::Error),
+}

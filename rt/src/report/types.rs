@@ -1,0 +1,246 @@
+//! The per-run report schema (`report.json`; issue 6 "Flight log and outputs", ALGORITHMS.md
+//! §3.16). Field names are the JSON keys. Also stored in the flight log (postcard), so: no
+//! `skip_serializing_if` / `flatten`; absent values are `null`.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// How a plant ended (JSON: `"done"`, `"no_marker"`, ...).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlantOutcome {
+    /// Phenotyped completely.
+    Done,
+    /// Phenotyped, but a stage stopped early (e.g. empty frames): results are partial.
+    Incomplete,
+    /// Sweep ended without the marker (§3.13 step 2).
+    NoMarker,
+    /// Marker averaging std above the limit after the retries (§3.13).
+    MarkerUnstable,
+    /// No IK solution for a required pose.
+    IkFailure,
+    /// No usable points at all.
+    EmptyClouds,
+    /// A planner job ran out of budget with an unusable result.
+    PlannerBudget,
+    /// Arm / UGV / camera fault or a watchdog.
+    DriverFault,
+}
+
+impl PlantOutcome {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PlantOutcome::Done => "done",
+            PlantOutcome::Incomplete => "incomplete",
+            PlantOutcome::NoMarker => "no_marker",
+            PlantOutcome::MarkerUnstable => "marker_unstable",
+            PlantOutcome::IkFailure => "ik_failure",
+            PlantOutcome::EmptyClouds => "empty_clouds",
+            PlantOutcome::PlannerBudget => "planner_budget",
+            PlantOutcome::DriverFault => "driver_fault",
+        }
+    }
+}
+
+/// A segmented organ cluster (leaf or petiole), §3.12.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OrganReport {
+    /// Centroid in the plant frame `{P_i}`.
+    pub centroid_p_m: [f64; 3],
+    /// Centroid in the arm base frame `{B}` (null when `T_B_P` is unknown).
+    pub centroid_b_m: Option<[f64; 3]>,
+    pub points: u64,
+    /// Axis-aligned extent in `{P_i}`.
+    pub extent_m: [f64; 3],
+}
+
+/// One Stage-1 head-on viewpoint (§3.14).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeadOnSample {
+    pub view: u16,
+    /// Nominal viewpoint height `h[i]` in `{P_i}` (Eq 6.9).
+    pub view_h_m: f64,
+    /// Plant height of `P_global` after merging this view (Eq 6.20).
+    pub height_m: f64,
+}
+
+/// One occluded stem region `[z_lo, z_hi]` in `{P_i}` found in a round (§3.9, §3.15).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegionReport {
+    pub round: u8,
+    pub z_lo_m: f64,
+    pub z_hi_m: f64,
+    /// Passed the relevance filter (re-planned).
+    pub relevant: bool,
+}
+
+/// One viewpoint the arm visited.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ViewpointReport {
+    /// 1 = head-on (§3.14), 2 = occlusion-driven (§3.15).
+    pub stage: u8,
+    pub round: u8,
+    pub index: u16,
+    /// Camera position in `{P_i}`.
+    pub camera_p_m: [f64; 3],
+    /// Blocking index of the optimizer (§3.11), stage 2 only.
+    pub blocking_index: Option<f64>,
+    /// Filtered points this view contributed.
+    pub points: u64,
+}
+
+/// Stem z-histogram of an occlusion check (§3.9): bins of `bin_m` from `z0_m`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ZHistogram {
+    pub z0_m: f64,
+    pub bin_m: f64,
+    pub counts: Vec<u32>,
+}
+
+/// Simulation ground truth of one plant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    pub height_m: f64,
+    pub nodes: u32,
+    pub leaf_count: u32,
+}
+
+/// The optional downstream petiole approach (§7 "petiole cut trajectory").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ApproachReport {
+    pub petiole: u32,
+    /// Touch / cut pose target in `{B}`.
+    pub target_b_m: [f64; 3],
+    pub reached: bool,
+    pub detail: String,
+}
+
+/// Everything reported about one plant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlantReport {
+    /// Plant name from the marker registry (or the simulated slot name).
+    pub id: String,
+    /// Order in the run (0-based).
+    pub index: u32,
+    pub marker_id: u32,
+    pub status: PlantOutcome,
+    /// Why the status is not `done` (empty when done).
+    pub status_detail: String,
+    /// Final plant height (Eq 6.20 on the final cloud).
+    pub height_m: Option<f64>,
+    /// Node count (petiole cluster count, the §3.12 proxy).
+    pub nodes: Option<u32>,
+    pub leaf_count: Option<u32>,
+    pub leaves: Vec<OrganReport>,
+    pub petioles: Vec<OrganReport>,
+    /// Stem/plant height ratio at the first occlusion check (after Stage 1).
+    pub eta_sp_stage1: Option<f64>,
+    /// Stem/plant height ratio after Stage 2.
+    pub eta_sp_final: Option<f64>,
+    /// Stem score (Eq 5.16) before and after Stage 2.
+    pub stem_score_before: Option<f64>,
+    pub stem_score_after: Option<f64>,
+    /// Accepted SEA neighbour radius `d_adj` of the final check.
+    pub d_adj_m: Option<f64>,
+    /// `T_B_P` as `[x, y, z, qx, qy, qz, qw]`.
+    pub t_b_p: Option<[f64; 7]>,
+    /// Per-axis std of the averaged marker positions (§3.13).
+    pub marker_std_m: Option<[f64; 3]>,
+    pub stage1: Vec<HeadOnSample>,
+    pub occluded_regions: Vec<RegionReport>,
+    pub viewpoints: Vec<ViewpointReport>,
+    pub stem_hist_before: Option<ZHistogram>,
+    pub stem_hist_after: Option<ZHistogram>,
+    /// Mission-clock milliseconds per phase group (`drive`, `localization`, `stage1`, ...).
+    pub phase_ms: BTreeMap<String, f64>,
+    /// Cloud files (relative to the run folder): merged, stem, organ-labelled.
+    pub clouds: Vec<String>,
+    pub approach: Option<ApproachReport>,
+    /// Simulation only.
+    pub truth: Option<Truth>,
+    /// Fraction of points with the correct organ label (simulation only).
+    pub organ_accuracy: Option<f64>,
+}
+
+impl PlantReport {
+    /// An empty report for a plant (status filled in by the caller).
+    pub fn new(id: impl Into<String>, index: u32, marker_id: u32, status: PlantOutcome) -> Self {
+        PlantReport {
+            id: id.into(),
+            index,
+            marker_id,
+            status,
+            status_detail: String::new(),
+            height_m: None,
+            nodes: None,
+            leaf_count: None,
+            leaves: Vec::new(),
+            petioles: Vec::new(),
+            eta_sp_stage1: None,
+            eta_sp_final: None,
+            stem_score_before: None,
+            stem_score_after: None,
+            d_adj_m: None,
+            t_b_p: None,
+            marker_std_m: None,
+            stage1: Vec::new(),
+            occluded_regions: Vec::new(),
+            viewpoints: Vec::new(),
+            stem_hist_before: None,
+            stem_hist_after: None,
+            phase_ms: BTreeMap::new(),
+            clouds: Vec::new(),
+            approach: None,
+            truth: None,
+            organ_accuracy: None,
+        }
+    }
+}
+
+/// Accuracy against simulation ground truth over the plants that have it (issue 6 criteria).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AccuracySummary {
+    pub plants_with_truth: u32,
+    pub median_height_error_m: Option<f64>,
+    pub max_height_error_m: Option<f64>,
+    /// Fraction of plants with exactly the true node count.
+    pub nodes_exact_frac: Option<f64>,
+    pub leaf_count_exact_frac: Option<f64>,
+    pub organ_accuracy_mean: Option<f64>,
+    /// Fraction of plants with `eta_sp_final >= eta_sp_th`.
+    pub eta_sp_ok_frac: Option<f64>,
+}
+
+/// Tick timing figures for the report (from the flight log's histograms).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimingReport {
+    pub rate_hz: u32,
+    pub ticks: u64,
+    pub overruns: u64,
+    pub skipped: u64,
+    pub lateness_p50_us: f64,
+    pub lateness_p99_us: f64,
+    pub lateness_p999_us: f64,
+    pub lateness_max_us: f64,
+    pub work_p50_us: f64,
+    pub work_p99_us: f64,
+    pub work_p999_us: f64,
+    pub work_max_us: f64,
+    pub bare_sleep_p99_us: Option<f64>,
+}
+
+/// The whole `report.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    pub version: String,
+    pub hal: String,
+    pub clock: String,
+    pub seed: Option<u64>,
+    pub plants: Vec<PlantReport>,
+    pub accuracy: Option<AccuracySummary>,
+    pub timing: Option<TimingReport>,
+    /// Every counted fault of the run.
+    pub faults: BTreeMap<String, u64>,
+    /// How the mission ended.
+    pub ended: String,
+}

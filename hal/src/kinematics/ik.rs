@@ -8,8 +8,10 @@
 //! otherwise it is rejected and `lambda` doubles. Joints are clamped to their limits after each
 //! step. Seeds: the current joints first, then a fixed deterministic set (branch flips of the
 //! current joints, then seeded-random configurations). The first converged solution from the
-//! current joints is taken when found; otherwise up to `max_solutions` converged solutions from
-//! other seeds are compared and the one nearest the current joints wins. Finally each joint is
+//! current joints is taken when found; otherwise the other seeds get a short first pass
+//! (`short_iters`), up to `max_solutions` converged solutions are compared and the one nearest
+//! the current joints wins; if none converged, the three best candidates are refined with the
+//! full budget. Finally each joint is
 //! shifted by multiples of 2π (where limits allow, J1/J6 span ±270°) to be nearest the current
 //! value. No heap allocation.
 
@@ -22,8 +24,10 @@ use std::f64::consts::PI;
 /// Solver settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct IkConfig {
-    /// LM iterations per seed.
+    /// LM iterations from the current joints and when refining the best candidates.
     pub max_iters: u32,
+    /// LM iterations for each further seed (a first, cheap pass).
+    pub short_iters: u32,
     /// Convergence: position error, metres.
     pub tol_pos_m: f64,
     /// Convergence: orientation error, radians.
@@ -41,11 +45,12 @@ pub struct IkConfig {
 impl Default for IkConfig {
     fn default() -> Self {
         IkConfig {
-            max_iters: 60,
+            max_iters: 100,
+            short_iters: 20,
             tol_pos_m: 1e-6,
             tol_rot_rad: 1e-6,
             lambda0: 0.01,
-            n_seeds: 24,
+            n_seeds: 36,
             max_solutions: 2,
             rot_weight_m_per_rad: 0.3,
         }
@@ -132,15 +137,16 @@ impl IkSolver {
     /// FK plus the geometric Jacobian (rows 3..6 scaled by the rotation weight).
     fn fk_jacobian(&self, q: &Joints) -> (Isometry3<f64>, Matrix6<f64>) {
         let mut frames = [Isometry3::identity(); 7];
+        #[allow(clippy::needless_range_loop)] // frames[i + 1] depends on frames[i]
         for i in 0..6 {
             frames[i + 1] = frames[i] * self.kin.link(i, q[i]);
         }
         let pe = frames[6].translation.vector;
         let w = self.cfg.rot_weight_m_per_rad;
         let mut j = Matrix6::zeros();
-        for i in 0..6 {
-            let z = frames[i].rotation * Vector3::z();
-            let v = z.cross(&(pe - frames[i].translation.vector));
+        for (i, f) in frames[..6].iter().enumerate() {
+            let z = f.rotation * Vector3::z();
+            let v = z.cross(&(pe - f.translation.vector));
             j.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
             j.fixed_view_mut::<3, 1>(3, i).copy_from(&(z * w));
         }
@@ -158,14 +164,19 @@ impl IkSolver {
     }
 
     /// LM from one seed. Returns (q, residual, iterations).
-    fn descend(&self, target: &Isometry3<f64>, seed: &Joints) -> (Joints, Residual, u32) {
+    fn descend(
+        &self,
+        target: &Isometry3<f64>,
+        seed: &Joints,
+        max_iters: u32,
+    ) -> (Joints, Residual, u32) {
         let mut q = *seed;
         self.clamp(&mut q);
         let (mut t, mut jac) = self.fk_jacobian(&q);
         let mut r = self.residual(target, &t);
         let mut lambda = self.cfg.lambda0;
         let mut it = 0;
-        while it < self.cfg.max_iters && !self.converged(&r) {
+        while it < max_iters && !self.converged(&r) {
             it += 1;
             let a = jac * jac.transpose() + Matrix6::identity() * (lambda * lambda);
             let Some(chol) = a.cholesky() else {
@@ -252,8 +263,16 @@ impl IkSolver {
             return Err(IkError::InvalidInput);
         }
         let mut iterations = 0;
-        let (q, r, it) = self.descend(target, current);
+        let (q, r, it) = self.descend(target, current, self.cfg.short_iters);
         iterations += it;
+        let (q, r) = if self.converged(&r) || r.pos > 0.05 {
+            (q, r)
+        } else {
+            // Close but not there yet (slow convergence): finish from the current joints.
+            let (q2, r2, it2) = self.descend(target, &q, self.cfg.max_iters);
+            iterations += it2;
+            (q2, r2)
+        };
         if self.converged(&r) {
             let mut q = q;
             self.nearest_equivalent(&mut q, current);
@@ -265,36 +284,66 @@ impl IkSolver {
                 iterations,
             });
         }
+        // Other seeds with a short budget; keep the best unconverged ends for refinement.
+        let mut partial: [(f64, Joints, usize); 3] = [(f64::INFINITY, [0.0; 6], 0); 3];
         let mut best_res = (r.pos, r.rot);
         let mut best: Option<IkSolution> = None;
         let mut found = 0;
-        for k in 0..self.cfg.n_seeds.min(MAX_SEEDS + 4) {
-            let s = self.seed(k, current);
-            let (mut q, r, it) = self.descend(target, &s);
-            iterations += it;
-            if r.pos + r.rot < best_res.0 + best_res.1 {
-                best_res = (r.pos, r.rot);
-            }
-            if !self.converged(&r) {
-                continue;
-            }
+        let consider = |q: Joints, r: &Residual, k: usize, best: &mut Option<IkSolution>| {
+            let mut q = q;
             self.nearest_equivalent(&mut q, current);
-            let better = match &best {
+            let better = match best {
                 None => true,
                 Some(b) => Self::distance(&q, current) < Self::distance(&b.q_rad, current),
             };
             if better {
-                best = Some(IkSolution {
+                *best = Some(IkSolution {
                     q_rad: q,
                     pos_err_m: r.pos,
                     rot_err_rad: r.rot,
-                    seed: k + 1,
+                    seed: k,
                     iterations: 0,
                 });
             }
-            found += 1;
-            if found >= self.cfg.max_solutions {
-                break;
+        };
+        for k in 0..self.cfg.n_seeds.min(MAX_SEEDS + 4) {
+            let s = self.seed(k, current);
+            let (q, r, it) = self.descend(target, &s, self.cfg.short_iters);
+            iterations += it;
+            if r.pos + r.rot < best_res.0 + best_res.1 {
+                best_res = (r.pos, r.rot);
+            }
+            if self.converged(&r) {
+                consider(q, &r, k + 1, &mut best);
+                found += 1;
+                if found >= self.cfg.max_solutions {
+                    break;
+                }
+                continue;
+            }
+            let score = r.e.norm_squared();
+            if let Some(worst) = (0..3).max_by(|a, b| partial[*a].0.total_cmp(&partial[*b].0)) {
+                if score < partial[worst].0 {
+                    partial[worst] = (score, q, k + 1);
+                }
+            }
+        }
+        if best.is_none() {
+            // Refine the most promising unconverged candidates with the full budget.
+            partial.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for (score, q0, k) in partial {
+                if !score.is_finite() {
+                    continue;
+                }
+                let (q, r, it) = self.descend(target, &q0, self.cfg.max_iters);
+                iterations += it;
+                if r.pos + r.rot < best_res.0 + best_res.1 {
+                    best_res = (r.pos, r.rot);
+                }
+                if self.converged(&r) {
+                    consider(q, &r, k, &mut best);
+                    break;
+                }
             }
         }
         match best {

@@ -1,4 +1,10 @@
 //! TM5-900 (issue 4): Modbus register map, Listen Node protocol and the [`Tm5Driver`].
 
+pub mod config;
+pub mod driver;
 pub mod listen_node;
+pub mod oneshot;
 pub mod registers;
+
+pub use config::{Tm5Config, Tm5ConfigError};
+pub use driver::{DriverStats, Tm5Driver, Tm5Error, TmCounters, TmStatus};

@@ -4,6 +4,10 @@
 pub mod agilex;
 pub mod cannelloni;
 pub mod frame;
+pub mod latest;
+pub mod link;
 pub mod transport;
 
 pub use frame::CanFrame;
+pub use link::{UgvLink, UgvLinkConfig, UgvLinkStatus, UgvStats};
+pub use transport::{open_bus, CanTransport, CannelloniUdp, SocketCan, TransportError};

@@ -1,0 +1,736 @@
+//! [`Tm5Driver`]: the TM5-900 arm driver implementing [`crate::Arm`] (issue 4 "TM5-900 driver").
+//!
+//! One I/O thread runs a single-threaded tokio runtime with two tasks:
+//! - **Modbus poller** (tokio-modbus TCP client, unit id configurable): every `1/poll_hz`
+//!   reads input registers 7001..=7036 and discrete inputs 7201..=7202 (see
+//!   [`super::registers`]), stamps the sample on the process clock, flags out-of-range / NaN
+//!   values and publishes the latest [`TmStatus`]. Exception replies keep the connection;
+//!   timeouts, malformed replies and I/O errors drop it and reconnect with doubling backoff.
+//! - **Listen Node client** (TCP 5890): asks `TMSTA 00` on connect, turns mailbox commands into
+//!   `TMSCT` scripts (`PTP("JPP",..)` + `QueueTag(tag,0)`, `StopAndClearBuffer()`, `Pause()`,
+//!   `Resume()`), matches `TMSCT` replies by id (timeout counted), and tracks completion of
+//!   QueueTags from `TMSTA 01,tag,true` (queried every `tag_poll_ms` for the oldest pending tag;
+//!   unsolicited ones are accepted too). CPERR and ERROR replies are counted and kept.
+//!
+//! The control thread only reads a lock-free latest-value cell and pushes into a bounded
+//! `ArrayQueue`; a lost connection never blocks it (commands are refused with
+//! `DeviceError::NotConnected` while the Listen Node is down).
+
+use super::config::{Tm5Config, Tm5ConfigError, Tm5Resolved};
+use super::listen_node::{
+    self as ln, script, CpErr, FrameDecoder, ScriptStatus, TagState, TmstaReply,
+};
+use super::registers::{self as reg, RangeFlags, StatusBlock};
+use crate::clock::Clock;
+use crate::kinematics::Tm5Kinematics;
+use crate::traits::{Arm, DeviceError};
+use crate::types::{ArmCommand, ArmState, Joints};
+use crate::ugv::latest::{latest, LatestReader, LatestWriter};
+use crossbeam::queue::ArrayQueue;
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+macro_rules! counters {
+    ($($(#[$m:meta])* $name:ident),* $(,)?) => {
+        /// Driver counters (atomics; written by the I/O thread).
+        #[derive(Debug, Default)]
+        pub struct TmCounters { $($(#[$m])* pub $name: AtomicU64,)* }
+        /// Plain copy of [`TmCounters`].
+        #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+        pub struct DriverStats { $($(#[$m])* pub $name: u64,)* }
+        impl TmCounters {
+            pub fn snapshot(&self) -> DriverStats {
+                DriverStats { $($name: self.$name.load(Ordering::Relaxed),)* }
+            }
+        }
+    };
+}
+
+counters! {
+    modbus_connects,
+    modbus_connect_failures,
+    modbus_polls,
+    modbus_samples,
+    /// Modbus exception replies (connection kept).
+    modbus_exceptions,
+    /// Replies that did not decode or had the wrong length.
+    modbus_malformed,
+    modbus_timeouts,
+    /// Connection lost (I/O error / EOF).
+    modbus_disconnects,
+    /// Samples with a NaN / out-of-limit joint or pose.
+    range_flagged,
+    ln_connects,
+    ln_connect_failures,
+    ln_disconnects,
+    /// TMSCT replies not received in time / socket writes that timed out.
+    ln_timeouts,
+    ln_frames_rx,
+    /// Framing or checksum errors on received frames.
+    ln_bad_frames,
+    /// Well-framed replies whose content did not parse.
+    ln_malformed_replies,
+    ln_cperr,
+    ln_scripts_sent,
+    ln_scripts_ok,
+    /// `ID,OK;l1;..` (accepted with warnings).
+    ln_script_warnings,
+    ln_script_errors,
+    ln_tags_completed,
+    /// Unexpected headers or reply ids.
+    ln_unexpected,
+    /// Commands refused because the Listen Node was down or the mailbox full.
+    commands_refused,
+}
+
+/// Everything the driver knows, as one copyable snapshot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TmStatus {
+    /// Latest arm state (valid when `has_sample`).
+    pub arm: ArmState,
+    pub has_sample: bool,
+    /// Raw decoded register block of the latest sample (vendor units).
+    pub block: StatusBlock,
+    /// Flags of the latest sample.
+    pub flags: RangeFlags,
+    pub modbus_connected: bool,
+    pub listen_connected: bool,
+    /// Answer to `TMSTA 00` (or `false` after CPERR F1); `None` = unknown.
+    pub in_listen_node: Option<bool>,
+    /// Last CPERR code received.
+    pub last_cperr: Option<CpErr>,
+    /// First error line of the last `ID,ERROR;..` reply.
+    pub last_script_error_line: Option<u16>,
+    /// QueueTags sent but not yet completed.
+    pub pending_tags: u8,
+    /// Highest tag sent.
+    pub last_sent_tag: u32,
+    pub published: Duration,
+}
+
+impl Default for TmStatus {
+    fn default() -> Self {
+        TmStatus {
+            arm: ArmState {
+                stamp: Duration::ZERO,
+                q_rad: [0.0; 6],
+                t_b_f: nalgebra::Isometry3::identity(),
+                moving: false,
+                error: false,
+                project_running: false,
+                completed_tag: 0,
+            },
+            has_sample: false,
+            block: StatusBlock::default(),
+            flags: RangeFlags::default(),
+            modbus_connected: false,
+            listen_connected: false,
+            in_listen_node: None,
+            last_cperr: None,
+            last_script_error_line: None,
+            pending_tags: 0,
+            last_sent_tag: 0,
+            published: Duration::ZERO,
+        }
+    }
+}
+
+/// Driver start-up errors.
+#[derive(Debug, thiserror::Error)]
+pub enum Tm5Error {
+    #[error(transparent)]
+    Config(#[from] Tm5ConfigError),
+    #[error("spawning the I/O thread: {0}")]
+    Spawn(#[from] std::io::Error),
+}
+
+/// The TM5-900 driver. Dropping it ends the I/O thread.
+pub struct Tm5Driver {
+    mailbox: Arc<ArrayQueue<ArmCommand>>,
+    status: LatestReader<TmStatus>,
+    counters: Arc<TmCounters>,
+    listen_up: Arc<AtomicBool>,
+    shutdown: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    kin: Tm5Kinematics,
+    motion_enabled: bool,
+}
+
+impl Tm5Driver {
+    /// Validates `cfg` and starts the I/O thread. Stamps come from `clock`.
+    pub fn start(cfg: Tm5Config, clock: Arc<dyn Clock>) -> Result<Tm5Driver, Tm5Error> {
+        let res = cfg.resolve()?;
+        let kin = Tm5Kinematics::with_delta(cfg.delta_dh);
+        let mailbox = Arc::new(ArrayQueue::new(cfg.mailbox_capacity));
+        let (w, r) = latest();
+        let counters = Arc::new(TmCounters::default());
+        let listen_up = Arc::new(AtomicBool::new(false));
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let io = Io {
+            cfg: cfg.clone(),
+            res: res.clone(),
+            clock,
+            kin: kin.clone(),
+            mailbox: mailbox.clone(),
+            out: w,
+            c: counters.clone(),
+            listen_up: listen_up.clone(),
+            shutdown: shutdown.clone(),
+            st: RefCell::new(TmStatus::default()),
+        };
+        let thread = std::thread::Builder::new()
+            .name("tm5-io".into())
+            .spawn(move || {
+                let rt = match tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                {
+                    Ok(rt) => rt,
+                    Err(e) => {
+                        tracing::error!("tm5: tokio runtime: {e}");
+                        return;
+                    }
+                };
+                let io = Rc::new(io);
+                let local = tokio::task::LocalSet::new();
+                local.block_on(&rt, async move {
+                    let a = tokio::task::spawn_local(modbus_task(io.clone()));
+                    let b = tokio::task::spawn_local(listen_task(io.clone()));
+                    let _ = a.await;
+                    let _ = b.await;
+                });
+            })?;
+        Ok(Tm5Driver {
+            mailbox,
+            status: r,
+            counters,
+            listen_up,
+            shutdown,
+            thread: Some(thread),
+            kin,
+            motion_enabled: res.listen.is_some(),
+        })
+    }
+
+    /// Latest full status (`None` until the I/O thread published once).
+    pub fn status(&self) -> Option<TmStatus> {
+        self.status.get()
+    }
+    pub fn stats(&self) -> DriverStats {
+        self.counters.snapshot()
+    }
+    pub fn counters(&self) -> Arc<TmCounters> {
+        self.counters.clone()
+    }
+    pub fn kinematics(&self) -> &Tm5Kinematics {
+        &self.kin
+    }
+    /// Ends the I/O thread and waits for it (at most one poll period + timeouts).
+    pub fn shutdown(&mut self) {
+        self.shutdown.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Tm5Driver {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+impl Arm for Tm5Driver {
+    fn state(&self) -> Option<ArmState> {
+        self.status.get().filter(|s| s.has_sample).map(|s| s.arm)
+    }
+
+    fn command(&mut self, cmd: ArmCommand) -> Result<(), DeviceError> {
+        if let ArmCommand::MoveJoints {
+            target_rad,
+            speed_frac,
+            ..
+        } = &cmd
+        {
+            let lim = self.kin.limits_rad();
+            let ok = target_rad
+                .iter()
+                .zip(&lim)
+                .all(|(q, (lo, hi))| q.is_finite() && q >= lo && q <= hi);
+            if !ok {
+                return Err(DeviceError::Fault(
+                    "joint target outside limits or non-finite",
+                ));
+            }
+            if !(speed_frac.is_finite() && *speed_frac > 0.0 && *speed_frac <= 1.0) {
+                return Err(DeviceError::Fault("speed_frac must be in (0, 1]"));
+            }
+        }
+        if !self.motion_enabled {
+            return Err(DeviceError::NotConnected("listen node disabled in config"));
+        }
+        if !self.listen_up.load(Ordering::Acquire) {
+            self.counters
+                .commands_refused
+                .fetch_add(1, Ordering::Relaxed);
+            return Err(DeviceError::NotConnected("listen node"));
+        }
+        self.mailbox.push(cmd).map_err(|_| {
+            self.counters
+                .commands_refused
+                .fetch_add(1, Ordering::Relaxed);
+            DeviceError::MailboxFull
+        })
+    }
+}
+
+struct Io {
+    cfg: Tm5Config,
+    res: Tm5Resolved,
+    clock: Arc<dyn Clock>,
+    kin: Tm5Kinematics,
+    mailbox: Arc<ArrayQueue<ArmCommand>>,
+    out: LatestWriter<TmStatus>,
+    c: Arc<TmCounters>,
+    listen_up: Arc<AtomicBool>,
+    shutdown: Arc<AtomicBool>,
+    st: RefCell<TmStatus>,
+}
+
+fn inc(a: &AtomicU64) {
+    a.fetch_add(1, Ordering::Relaxed);
+}
+
+impl Io {
+    fn stopped(&self) -> bool {
+        self.shutdown.load(Ordering::Acquire)
+    }
+    fn update(&self, f: impl FnOnce(&mut TmStatus)) {
+        let mut st = self.st.borrow_mut();
+        f(&mut st);
+        st.published = self.clock.now();
+        self.out.publish(*st);
+    }
+    /// Sleeps `d` in small slices so shutdown stays prompt.
+    async fn nap(&self, d: Duration) {
+        let end = Instant::now() + d;
+        while !self.stopped() && Instant::now() < end {
+            tokio::time::sleep(Duration::from_millis(10).min(end - Instant::now())).await;
+        }
+    }
+    fn backoff(&self, cur: &mut Duration) -> Duration {
+        let d = *cur;
+        *cur = (*cur * 2).min(Duration::from_millis(self.cfg.reconnect_max_ms));
+        d
+    }
+}
+
+enum PollEnd {
+    Reconnect,
+    Shutdown,
+}
+
+async fn modbus_task(io: Rc<Io>) {
+    use tokio_modbus::client::Reader;
+    let min_backoff = Duration::from_millis(io.cfg.reconnect_min_ms);
+    let mut backoff = min_backoff;
+    let ct = Duration::from_millis(io.cfg.connect_timeout_ms);
+    let rt = Duration::from_millis(io.cfg.request_timeout_ms);
+    while !io.stopped() {
+        let conn = tokio::time::timeout(
+            ct,
+            tokio_modbus::client::tcp::connect_slave(
+                io.res.modbus,
+                tokio_modbus::Slave(io.cfg.unit_id),
+            ),
+        )
+        .await;
+        let mut ctx = match conn {
+            Ok(Ok(ctx)) => ctx,
+            _ => {
+                inc(&io.c.modbus_connect_failures);
+                let d = io.backoff(&mut backoff);
+                io.nap(d).await;
+                continue;
+            }
+        };
+        inc(&io.c.modbus_connects);
+        backoff = min_backoff;
+        io.update(|s| s.modbus_connected = true);
+        let mut tick = tokio::time::interval(io.res.poll_period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut prev_q: Option<Joints> = None;
+        let end = loop {
+            tick.tick().await;
+            if io.stopped() {
+                break PollEnd::Shutdown;
+            }
+            inc(&io.c.modbus_polls);
+            let regs = match tokio::time::timeout(
+                rt,
+                ctx.read_input_registers(reg::STATUS_BASE, reg::STATUS_LEN),
+            )
+            .await
+            {
+                Err(_) => {
+                    inc(&io.c.modbus_timeouts);
+                    break PollEnd::Reconnect;
+                }
+                Ok(Err(e)) => {
+                    count_modbus_error(&io, &e);
+                    break PollEnd::Reconnect;
+                }
+                Ok(Ok(Err(_exception))) => {
+                    inc(&io.c.modbus_exceptions);
+                    continue;
+                }
+                Ok(Ok(Ok(r))) => r,
+            };
+            let block = match StatusBlock::from_registers(&regs) {
+                Ok(b) => b,
+                Err(_) => {
+                    inc(&io.c.modbus_malformed);
+                    continue;
+                }
+            };
+            let stamp = io.clock.now();
+            let di = match tokio::time::timeout(
+                rt,
+                ctx.read_discrete_inputs(reg::DI_ERROR, reg::DI_LEN),
+            )
+            .await
+            {
+                Err(_) => {
+                    inc(&io.c.modbus_timeouts);
+                    break PollEnd::Reconnect;
+                }
+                Ok(Err(e)) => {
+                    count_modbus_error(&io, &e);
+                    break PollEnd::Reconnect;
+                }
+                Ok(Ok(Err(_))) => {
+                    inc(&io.c.modbus_exceptions);
+                    continue;
+                }
+                Ok(Ok(Ok(bits))) if bits.len() >= 2 => [bits[0], bits[1]],
+                Ok(Ok(Ok(_))) => {
+                    inc(&io.c.modbus_malformed);
+                    continue;
+                }
+            };
+            let lim_deg = io.kin.dh.map(|j| (j.lower_deg, j.upper_deg));
+            let flags = block.check(&lim_deg);
+            if flags.any() {
+                inc(&io.c.range_flagged);
+            }
+            let q: Joints = block.joints_deg.map(|d| f64::from(d).to_radians());
+            let finite = q.iter().all(|v| v.is_finite());
+            let thr = io.cfg.moving_threshold_deg.to_radians();
+            let stepped =
+                prev_q.is_some_and(|p| p.iter().zip(&q).any(|(a, b)| (a - b).abs() > thr));
+            inc(&io.c.modbus_samples);
+            io.update(|s| {
+                s.block = block;
+                s.flags = flags;
+                s.modbus_connected = true;
+                if finite {
+                    // A NaN joint never reaches the control process as a state.
+                    s.arm.stamp = stamp;
+                    s.arm.q_rad = q;
+                    s.arm.t_b_f = io.kin.fk(&q);
+                    s.arm.moving = stepped || s.pending_tags > 0;
+                    s.arm.error = di[0];
+                    s.arm.project_running = di[1];
+                    s.has_sample = true;
+                }
+            });
+            if finite {
+                prev_q = Some(q);
+            }
+        };
+        io.update(|s| s.modbus_connected = false);
+        drop(ctx);
+        if let PollEnd::Shutdown = end {
+            break;
+        }
+        let d = io.backoff(&mut backoff);
+        io.nap(d).await;
+    }
+}
+
+fn count_modbus_error(io: &Io, e: &tokio_modbus::Error) {
+    match e {
+        tokio_modbus::Error::Protocol(_) => inc(&io.c.modbus_malformed),
+        tokio_modbus::Error::Transport(e) if e.kind() == std::io::ErrorKind::InvalidData => {
+            inc(&io.c.modbus_malformed)
+        }
+        tokio_modbus::Error::Transport(_) => inc(&io.c.modbus_disconnects),
+    }
+}
+
+/// Bookkeeping of one Listen Node connection.
+struct LnSession {
+    next_id: u32,
+    /// (script id, tag or 0, sent at)
+    scripts: heapless::Vec<(u32, u32, Instant), 32>,
+    /// (tag, sent at)
+    tags: heapless::Vec<(u32, Instant), 32>,
+    frame: ln::FrameBuf,
+}
+
+async fn listen_task(io: Rc<Io>) {
+    let Some(addr) = io.res.listen else {
+        return;
+    };
+    let min_backoff = Duration::from_millis(io.cfg.reconnect_min_ms);
+    let mut backoff = min_backoff;
+    let ct = Duration::from_millis(io.cfg.connect_timeout_ms);
+    let mut next_id: u32 = 1;
+    while !io.stopped() {
+        let stream = match tokio::time::timeout(ct, tokio::net::TcpStream::connect(addr)).await {
+            Ok(Ok(s)) => s,
+            _ => {
+                inc(&io.c.ln_connect_failures);
+                let d = io.backoff(&mut backoff);
+                io.nap(d).await;
+                continue;
+            }
+        };
+        let _ = stream.set_nodelay(true);
+        inc(&io.c.ln_connects);
+        backoff = min_backoff;
+        // Commands queued while down were refused; anything left is stale: drop it.
+        while io.mailbox.pop().is_some() {
+            inc(&io.c.commands_refused);
+        }
+        io.listen_up.store(true, Ordering::Release);
+        io.update(|s| {
+            s.listen_connected = true;
+            s.in_listen_node = None;
+            s.pending_tags = 0;
+        });
+        let mut sess = LnSession {
+            next_id,
+            scripts: heapless::Vec::new(),
+            tags: heapless::Vec::new(),
+            frame: ln::FrameBuf::new(),
+        };
+        let shutdown = run_session(&io, stream, &mut sess).await;
+        next_id = sess.next_id;
+        io.listen_up.store(false, Ordering::Release);
+        io.update(|s| {
+            s.listen_connected = false;
+            s.pending_tags = 0;
+        });
+        if shutdown {
+            break;
+        }
+        inc(&io.c.ln_disconnects);
+        let d = io.backoff(&mut backoff);
+        io.nap(d).await;
+    }
+}
+
+/// Returns `true` on shutdown, `false` when the connection must be re-established.
+async fn run_session(io: &Io, stream: tokio::net::TcpStream, sess: &mut LnSession) -> bool {
+    let (mut rd, mut wr) = stream.into_split();
+    let wt = Duration::from_millis(io.cfg.request_timeout_ms);
+    let reply_to = Duration::from_millis(io.cfg.script_reply_timeout_ms);
+    let mut dec = FrameDecoder::new();
+    let mut buf = [0u8; 1024];
+    let mut cmd_tick = tokio::time::interval(Duration::from_millis(2));
+    cmd_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut tag_tick = tokio::time::interval(Duration::from_millis(io.cfg.tag_poll_ms));
+    tag_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+
+    if ln::encode_tmsta_query(&mut sess.frame).is_ok()
+        && !write_frame(io, &mut wr, &sess.frame, wt).await
+    {
+        return false;
+    }
+    loop {
+        tokio::select! {
+            r = rd.read(&mut buf) => {
+                let n = match r { Ok(0) | Err(_) => return false, Ok(n) => n };
+                for b in &buf[..n] {
+                    match dec.push(*b) {
+                        None => {}
+                        Some(Err(_)) => inc(&io.c.ln_bad_frames),
+                        Some(Ok(f)) => { inc(&io.c.ln_frames_rx); handle_frame(io, sess, &f); }
+                    }
+                }
+            }
+            _ = cmd_tick.tick() => {
+                if io.stopped() { return true; }
+                while let Some(cmd) = io.mailbox.pop() {
+                    let Some(script_txt) = build_script(io, &cmd) else { inc(&io.c.commands_refused); continue; };
+                    let id = sess.next_id;
+                    sess.next_id = sess.next_id.wrapping_add(1).max(1);
+                    let mut id_txt: heapless::String<12> = heapless::String::new();
+                    let _ = core::fmt::Write::write_fmt(&mut id_txt, format_args!("{id}"));
+                    if ln::encode_tmsct(&id_txt, &script_txt, &mut sess.frame).is_err() {
+                        inc(&io.c.commands_refused);
+                        continue;
+                    }
+                    if !write_frame(io, &mut wr, &sess.frame, wt).await { return false; }
+                    inc(&io.c.ln_scripts_sent);
+                    let now = Instant::now();
+                    let tag = match cmd {
+                        ArmCommand::MoveJoints { tag, .. } => tag,
+                        ArmCommand::StopAndClear => {
+                            // Queued motion is gone: pending tags will never complete.
+                            sess.tags.clear();
+                            0
+                        }
+                        _ => 0,
+                    };
+                    if tag != 0 && sess.tags.push((tag, now)).is_err() {
+                        sess.tags.remove(0);
+                        let _ = sess.tags.push((tag, now));
+                    }
+                    if sess.scripts.push((id, tag, now)).is_err() {
+                        sess.scripts.remove(0);
+                        inc(&io.c.ln_timeouts);
+                        let _ = sess.scripts.push((id, tag, now));
+                    }
+                    let pending = sess.tags.len() as u8;
+                    io.update(|s| {
+                        s.pending_tags = pending;
+                        if tag != 0 { s.last_sent_tag = tag; }
+                    });
+                }
+                // Replies that never came.
+                let before = sess.scripts.len();
+                sess.scripts.retain(|(_, _, t)| t.elapsed() <= reply_to);
+                for _ in sess.scripts.len()..before { inc(&io.c.ln_timeouts); }
+            }
+            _ = tag_tick.tick(), if !sess.tags.is_empty() => {
+                let tag = sess.tags[0].0;
+                if ln::encode_tag_query(tag, &mut sess.frame).is_ok()
+                    && !write_frame(io, &mut wr, &sess.frame, wt).await {
+                    return false;
+                }
+            }
+        }
+    }
+}
+
+async fn write_frame(
+    io: &Io,
+    wr: &mut tokio::net::tcp::OwnedWriteHalf,
+    frame: &[u8],
+    t: Duration,
+) -> bool {
+    match tokio::time::timeout(t, wr.write_all(frame)).await {
+        Ok(Ok(())) => true,
+        Ok(Err(_)) => false,
+        Err(_) => {
+            inc(&io.c.ln_timeouts);
+            false
+        }
+    }
+}
+
+fn build_script(io: &Io, cmd: &ArmCommand) -> Option<ln::ScriptBuf> {
+    let mut s = ln::ScriptBuf::new();
+    let r = match cmd {
+        ArmCommand::MoveJoints {
+            target_rad,
+            speed_frac,
+            tag,
+        } => {
+            let deg = target_rad.map(f64::to_degrees);
+            let pct = (speed_frac * 100.0).round().clamp(1.0, 100.0) as u8;
+            script::ptp_jpp(
+                &mut s,
+                &deg,
+                pct,
+                io.cfg.accel_ms,
+                io.cfg.blend_pct,
+                io.cfg.fine,
+            )
+            .and_then(|_| script::newline(&mut s))
+            .and_then(|_| script::queue_tag(&mut s, *tag, false))
+        }
+        ArmCommand::StopAndClear => script::stop_and_clear_buffer(&mut s),
+        ArmCommand::Pause => script::pause(&mut s),
+        ArmCommand::Resume => script::resume(&mut s),
+    };
+    r.ok().map(|_| s)
+}
+
+fn handle_frame(io: &Io, sess: &mut LnSession, f: &ln::LnFrame) {
+    match f.header.as_str() {
+        "TMSCT" => {
+            let Ok(rep) = ln::parse_tmsct_reply(&f.data) else {
+                inc(&io.c.ln_malformed_replies);
+                return;
+            };
+            let id: Option<u32> = rep.id.parse().ok();
+            let Some(pos) = sess.scripts.iter().position(|(i, _, _)| Some(*i) == id) else {
+                inc(&io.c.ln_unexpected);
+                return;
+            };
+            let (_, tag, _) = sess.scripts.remove(pos);
+            match rep.status {
+                ScriptStatus::Ok => {
+                    inc(&io.c.ln_scripts_ok);
+                    if !rep.lines.is_empty() {
+                        inc(&io.c.ln_script_warnings);
+                    }
+                }
+                ScriptStatus::Error => {
+                    inc(&io.c.ln_script_errors);
+                    // The move was rejected: its tag will never complete.
+                    sess.tags.retain(|(t, _)| *t != tag);
+                    let line = rep.lines.first().copied();
+                    let pending = sess.tags.len() as u8;
+                    io.update(|s| {
+                        s.last_script_error_line = line;
+                        s.pending_tags = pending;
+                    });
+                }
+            }
+        }
+        "TMSTA" => match ln::parse_tmsta(&f.data) {
+            Ok(TmstaReply::InListenNode { entered, .. }) => {
+                io.update(|s| s.in_listen_node = Some(entered));
+            }
+            Ok(TmstaReply::TagStatus { tag, status }) => {
+                if status == TagState::Done {
+                    let was_pending = sess.tags.iter().any(|(t, _)| *t == tag);
+                    sess.tags.retain(|(t, _)| *t != tag);
+                    if was_pending {
+                        inc(&io.c.ln_tags_completed);
+                    }
+                    let pending = sess.tags.len() as u8;
+                    io.update(|s| {
+                        s.arm.completed_tag = s.arm.completed_tag.max(tag);
+                        s.pending_tags = pending;
+                        s.arm.moving = pending > 0;
+                    });
+                }
+            }
+            Ok(TmstaReply::Other { .. }) => inc(&io.c.ln_unexpected),
+            Err(_) => inc(&io.c.ln_malformed_replies),
+        },
+        "CPERR" => match ln::parse_cperr(&f.data) {
+            Ok(code) => {
+                inc(&io.c.ln_cperr);
+                io.update(|s| {
+                    s.last_cperr = Some(code);
+                    if code == CpErr::NotInListenNode {
+                        s.in_listen_node = Some(false);
+                    }
+                });
+            }
+            Err(_) => inc(&io.c.ln_malformed_replies),
+        },
+        _ => inc(&io.c.ln_unexpected),
+    }
+}

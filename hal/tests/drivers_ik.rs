@@ -1,0 +1,111 @@
+//! IK property test over random reachable poses (issue 4): >= 99.5 % solved, position error
+//! < 0.1 mm, orientation error < 0.01 deg, joints within limits; DeltaDH models too.
+
+use hal::kinematics::{DeltaDh, IkConfig, IkSolver, Tm5Kinematics};
+use hal::Joints;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn random_q(rng: &mut ChaCha8Rng, lim: &[(f64, f64); 6]) -> Joints {
+    core::array::from_fn(|j| rng.gen_range(lim[j].0..lim[j].1))
+}
+
+/// Returns (solved, n).
+fn run(kin: Tm5Kinematics, n: usize, seed: u64, current_near: bool) -> (usize, usize) {
+    let solver = IkSolver::new(kin.clone(), IkConfig::default());
+    let lim = solver.limits_rad();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut solved = 0;
+    let mut worst_pos = 0.0f64;
+    let mut worst_rot = 0.0f64;
+    for _ in 0..n {
+        let q = random_q(&mut rng, &lim);
+        let target = kin.fk(&q);
+        let current: Joints = if current_near {
+            core::array::from_fn(|j| (q[j] + rng.gen_range(-0.2..0.2)).clamp(lim[j].0, lim[j].1))
+        } else {
+            random_q(&mut rng, &lim)
+        };
+        let sol = match solver.solve(&target, &current) {
+            Ok(s) => s,
+            Err(e) => {
+                println!("IK failed: q={q:?} current={current:?}: {e}");
+                continue;
+            }
+        };
+        // Re-check independently with FK: never trust the solver's own residual.
+        let t = kin.fk(&sol.q_rad);
+        let pos = (t.translation.vector - target.translation.vector).norm();
+        let rot = t.rotation.angle_to(&target.rotation);
+        let in_limits = sol
+            .q_rad
+            .iter()
+            .zip(&lim)
+            .all(|(v, (lo, hi))| *v >= *lo && *v <= *hi);
+        assert!(in_limits, "solution outside limits: {sol:?}");
+        assert!(pos < 1e-4, "position error {pos} m for {q:?}");
+        assert!(
+            rot.to_degrees() < 0.01,
+            "orientation error {rot} rad for {q:?}"
+        );
+        worst_pos = worst_pos.max(pos);
+        worst_rot = worst_rot.max(rot);
+        solved += 1;
+    }
+    println!(
+        "IK: solved {solved}/{n} (current_near={current_near}), worst {:.3e} mm, {:.3e} deg",
+        worst_pos * 1e3,
+        worst_rot.to_degrees()
+    );
+    (solved, n)
+}
+
+fn assert_rate((solved, n): (usize, usize)) {
+    assert!(
+        solved as f64 >= 0.995 * n as f64,
+        "solved only {solved}/{n}"
+    );
+}
+
+#[test]
+fn ik_random_reachable_poses_from_random_current() {
+    assert_rate(run(Tm5Kinematics::default(), 500, 1, false));
+}
+
+#[test]
+fn ik_random_reachable_poses_from_nearby_current() {
+    assert_rate(run(Tm5Kinematics::default(), 300, 2, true));
+}
+
+#[test]
+fn ik_with_delta_dh() {
+    let mut d = [DeltaDh::default(); 6];
+    d[1] = DeltaDh {
+        theta_deg: 0.05,
+        alpha_deg: -0.02,
+        a_mm: 0.3,
+        d_mm: 0.0,
+        beta_deg: 0.01,
+    };
+    d[2].a_mm = -0.2;
+    d[4].theta_deg = 0.1;
+    let kin = Tm5Kinematics::with_delta(d);
+    // The DeltaDH model really differs from the nominal one.
+    let q = [0.3, -0.5, 1.2, 0.2, 1.1, 0.4];
+    let diff =
+        (kin.fk(&q).translation.vector - Tm5Kinematics::default().fk(&q).translation.vector).norm();
+    assert!(diff > 1e-4, "delta had no effect: {diff}");
+    assert_rate(run(kin, 200, 3, false));
+}
+
+/// Larger sample for the report (release): `cargo test -p hal --release --test drivers_ik -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn ik_large_sample_report() {
+    let (s, n) = run(Tm5Kinematics::default(), 10_000, 42, false);
+    println!(
+        "IK large sample: {s}/{n} = {:.3} %",
+        100.0 * s as f64 / n as f64
+    );
+    assert_rate((s, n));
+}

@@ -152,6 +152,14 @@ fn status_of(kin: &Tm5Kinematics, tool: &Isometry3<f64>, q: &Joints) -> StatusBl
 #[derive(Debug)]
 pub struct MockTm;
 
+/// Optional in-process extras (not TOML): where the true joints are mirrored.
+#[derive(Clone, Debug, Default)]
+pub struct MockTmExtras {
+    /// Every model step writes the true joints to `q_rad` (the loopback rig's simulated camera
+    /// and marker detector look through the mock arm). The mock is then its only writer.
+    pub sim_shared: Option<Arc<hal::sim::SimShared>>,
+}
+
 /// A running mock TM. Dropping it shuts the mock down.
 #[derive(Debug)]
 pub struct MockTmHandle {
@@ -174,6 +182,15 @@ fn bind(addr: SocketAddr) -> Result<std::net::TcpListener, MockError> {
 impl MockTm {
     /// Binds both servers (so the addresses are known on return) and starts the mock thread.
     pub fn spawn(cfg: MockTmConfig, plan: FaultPlan) -> Result<MockTmHandle, MockError> {
+        Self::spawn_with(cfg, plan, MockTmExtras::default())
+    }
+
+    /// [`MockTm::spawn`] with in-process extras.
+    pub fn spawn_with(
+        cfg: MockTmConfig,
+        plan: FaultPlan,
+        extras: MockTmExtras,
+    ) -> Result<MockTmHandle, MockError> {
         cfg.validate()?;
         plan.validate()
             .map_err(|e| MockError::Config(e.to_string()))?;
@@ -235,7 +252,15 @@ impl MockTm {
                         std::future::pending(),
                     ));
                     let ln = tokio::spawn(listen_node::serve(listen_l, ln_ctx));
-                    let sim = tokio::spawn(sim_loop(sh, fa, kin, tool, period, tag_tx));
+                    let sim = tokio::spawn(sim_loop(
+                        sh,
+                        fa,
+                        kin,
+                        tool,
+                        period,
+                        tag_tx,
+                        extras.sim_shared,
+                    ));
                     let _ = stop_rx.await;
                     modbus.abort();
                     ln.abort();
@@ -264,6 +289,7 @@ async fn sim_loop(
     tool: Isometry3<f64>,
     period: Duration,
     tags: tokio::sync::broadcast::Sender<u32>,
+    mirror: Option<Arc<hal::sim::SimShared>>,
 ) {
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -281,6 +307,9 @@ async fn sim_loop(
             g.arm.step(dt);
             let q = g.arm.joints();
             g.status = status_of(&kin, &tool, &q);
+            if let Some(m) = &mirror {
+                m.q_rad.write(q);
+            }
             g.error_now = g.error_latched || arm_error;
             g.arm.drain_completed_tags()
         };

@@ -50,6 +50,8 @@ pub struct MockUgvConfig {
     pub battery_v: f64,
     /// Start in CAN control mode (the real vehicle starts in standby).
     pub start_in_can_mode: bool,
+    /// Initial pose in the greenhouse frame `{G}`: x m, y m, yaw rad.
+    pub start_xy_yaw: [f64; 3],
     pub drive: DriveParams,
 }
 
@@ -63,6 +65,7 @@ impl Default for MockUgvConfig {
             watchdog_ms: 500,
             battery_v: 26.4,
             start_in_can_mode: false,
+            start_xy_yaw: [0.0; 3],
             drive: DriveParams::default(),
         }
     }
@@ -151,6 +154,14 @@ enum Bus {
 #[derive(Debug)]
 pub struct MockUgv;
 
+/// Optional in-process extras (not TOML).
+#[derive(Clone, Debug, Default)]
+pub struct MockUgvExtras {
+    /// Every tick writes the true pose to `ugv_xy_yaw` (the loopback rig's simulated camera
+    /// rides on the mock vehicle). The mock is then its only writer.
+    pub sim_shared: Option<Arc<hal::sim::SimShared>>,
+}
+
 /// A running mock UGV. Dropping it shuts the mock down.
 #[derive(Debug)]
 pub struct MockUgvHandle {
@@ -165,6 +176,15 @@ pub struct MockUgvHandle {
 
 impl MockUgv {
     pub fn spawn(cfg: MockUgvConfig, plan: FaultPlan) -> Result<MockUgvHandle, MockError> {
+        Self::spawn_with(cfg, plan, MockUgvExtras::default())
+    }
+
+    /// [`MockUgv::spawn`] with in-process extras.
+    pub fn spawn_with(
+        cfg: MockUgvConfig,
+        plan: FaultPlan,
+        extras: MockUgvExtras,
+    ) -> Result<MockUgvHandle, MockError> {
         cfg.validate()?;
         plan.validate()
             .map_err(|e| MockError::Config(e.to_string()))?;
@@ -207,7 +227,12 @@ impl MockUgv {
             error_bits: 0,
             cmd: (0.0, 0.0),
             last_cmd: None,
-            drive: DriveState::default(),
+            drive: DriveState {
+                x_m: cfg.start_xy_yaw[0],
+                y_m: cfg.start_xy_yaw[1],
+                yaw_rad: cfg.start_xy_yaw[2],
+                ..DriveState::default()
+            },
             rolling: 0,
             alive: true,
             commands: Vec::new(),
@@ -221,6 +246,7 @@ impl MockUgv {
             stats: stats.clone(),
             shared: shared.clone(),
             delayed: VecDeque::new(),
+            mirror: extras.sim_shared,
         };
         let stop2 = stop.clone();
         let thread = std::thread::Builder::new()
@@ -247,6 +273,7 @@ struct Peer {
     shared: Arc<Mutex<UgvShared>>,
     /// Delayed feedback datagrams (release instant, bytes).
     delayed: VecDeque<(Instant, Vec<u8>)>,
+    mirror: Option<Arc<hal::sim::SimShared>>,
 }
 
 fn is_dead(f: &Fault) -> bool {
@@ -434,6 +461,10 @@ impl Peer {
             }
             let (v, w) = g.cmd;
             g.drive.step(&params, v, w, dt.as_secs_f64());
+            if let Some(m) = &self.mirror {
+                m.ugv_xy_yaw
+                    .write([g.drive.x_m, g.drive.y_m, g.drive.yaw_rad]);
+            }
             let sys = SystemState {
                 vehicle_state: g.state,
                 control_mode: g.mode,

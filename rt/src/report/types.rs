@@ -25,6 +25,8 @@ pub enum PlantOutcome {
     PlannerBudget,
     /// Arm / UGV / camera fault or a watchdog.
     DriverFault,
+    /// The mission ended (time limit / end-mission policy) while the plant was in progress.
+    Aborted,
 }
 
 impl PlantOutcome {
@@ -38,6 +40,7 @@ impl PlantOutcome {
             PlantOutcome::EmptyClouds => "empty_clouds",
             PlantOutcome::PlannerBudget => "planner_budget",
             PlantOutcome::DriverFault => "driver_fault",
+            PlantOutcome::Aborted => "aborted",
         }
     }
 }
@@ -79,8 +82,11 @@ pub struct RegionReport {
 pub struct ViewpointReport {
     /// 1 = head-on (§3.14), 2 = occlusion-driven (§3.15).
     pub stage: u8,
-    pub round: u8,
+    /// Stage-2 round when known.
+    pub round: Option<u8>,
     pub index: u16,
+    /// Stage 2: the occluded region `[z_lo, z_hi]` in `{P_i}` this view was planned for.
+    pub region_m: Option<[f64; 2]>,
     /// Camera position in `{P_i}`.
     pub camera_p_m: [f64; 3],
     /// Blocking index of the optimizer (§3.11), stage 2 only.

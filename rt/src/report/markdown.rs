@@ -1,0 +1,256 @@
+//! The human-readable `report.md`.
+
+use super::types::*;
+use std::fmt::Write;
+
+fn f3(x: Option<f64>) -> String {
+    x.map_or("-".into(), |v| format!("{v:.3}"))
+}
+fn mm(x: Option<f64>) -> String {
+    x.map_or("-".into(), |v| format!("{:.1} mm", v * 1e3))
+}
+fn pct(x: Option<f64>) -> String {
+    x.map_or("-".into(), |v| format!("{:.1}%", v * 100.0))
+}
+fn u(x: Option<u32>) -> String {
+    x.map_or("-".into(), |v| v.to_string())
+}
+
+/// Renders the report as Markdown (figures referenced by file name).
+pub fn render(run: &RunReport, figures: &[String]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# phenobot run report\n");
+    let _ = writeln!(
+        s,
+        "phenobot {} | hal `{}` | clock `{}` | seed {} | ended: {}\n",
+        run.version,
+        run.hal,
+        run.clock,
+        run.seed.map_or("-".into(), |x| x.to_string()),
+        run.ended
+    );
+    let done = run
+        .plants
+        .iter()
+        .filter(|p| p.status == PlantOutcome::Done)
+        .count();
+    let _ = writeln!(
+        s,
+        "{done} of {} plants phenotyped completely.\n",
+        run.plants.len()
+    );
+
+    let _ = writeln!(s, "## Plants\n");
+    let truth = run.plants.iter().any(|p| p.truth.is_some());
+    if truth {
+        let _ = writeln!(s, "| plant | status | height m (truth) | nodes (truth) | leaves (truth) | eta_sp s1 -> final | stem score before -> after | views s1/s2 | organ labels |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    } else {
+        let _ = writeln!(s, "| plant | status | height m | nodes | leaves | eta_sp s1 -> final | stem score before -> after | views s1/s2 |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    }
+    for p in &run.plants {
+        let s1 = p.viewpoints.iter().filter(|v| v.stage == 1).count();
+        let s2 = p.viewpoints.iter().filter(|v| v.stage == 2).count();
+        let status = if p.status_detail.is_empty() {
+            p.status.as_str().to_string()
+        } else {
+            format!("{} ({})", p.status.as_str(), p.status_detail)
+        };
+        if truth {
+            let t = p.truth.as_ref();
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} ({}) | {} ({}) | {} ({}) | {} -> {} | {} -> {} | {}/{} | {} |",
+                p.id,
+                status,
+                f3(p.height_m),
+                f3(t.map(|t| t.height_m)),
+                u(p.nodes),
+                u(t.map(|t| t.nodes)),
+                u(p.leaf_count),
+                u(t.map(|t| t.leaf_count)),
+                f3(p.eta_sp_stage1),
+                f3(p.eta_sp_final),
+                f3(p.stem_score_before),
+                f3(p.stem_score_after),
+                s1,
+                s2,
+                pct(p.organ_accuracy)
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} -> {} | {} -> {} | {}/{} |",
+                p.id,
+                status,
+                f3(p.height_m),
+                u(p.nodes),
+                u(p.leaf_count),
+                f3(p.eta_sp_stage1),
+                f3(p.eta_sp_final),
+                f3(p.stem_score_before),
+                f3(p.stem_score_after),
+                s1,
+                s2
+            );
+        }
+    }
+    if let Some(a) = &run.accuracy {
+        let _ = writeln!(s, "\n## Accuracy against simulation ground truth\n");
+        let _ = writeln!(s, "- plants with truth: {}", a.plants_with_truth);
+        let _ = writeln!(
+            s,
+            "- height error: median {}, max {}",
+            mm(a.median_height_error_m),
+            mm(a.max_height_error_m)
+        );
+        let _ = writeln!(s, "- node count exact: {}", pct(a.nodes_exact_frac));
+        let _ = writeln!(s, "- leaf count exact: {}", pct(a.leaf_count_exact_frac));
+        let _ = writeln!(
+            s,
+            "- organ labels correct (mean): {}",
+            pct(a.organ_accuracy_mean)
+        );
+        let _ = writeln!(
+            s,
+            "- eta_sp >= threshold after Stage 2: {}",
+            pct(a.eta_sp_ok_frac)
+        );
+    }
+    for p in &run.plants {
+        let _ = writeln!(s, "\n### {} (marker {})\n", p.id, p.marker_id);
+        if let Some(t) = p.t_b_p {
+            let _ = writeln!(
+                s,
+                "- T_B_P: xyz ({:.4}, {:.4}, {:.4}) m, q ({:.4}, {:.4}, {:.4}, {:.4})",
+                t[0], t[1], t[2], t[3], t[4], t[5], t[6]
+            );
+        }
+        if let Some(sd) = p.marker_std_m {
+            let _ = writeln!(
+                s,
+                "- marker averaging std: ({:.2}, {:.2}, {:.2}) mm",
+                sd[0] * 1e3,
+                sd[1] * 1e3,
+                sd[2] * 1e3
+            );
+        }
+        if !p.stage1.is_empty() {
+            let hs: Vec<String> = p
+                .stage1
+                .iter()
+                .map(|h| format!("{:.3}", h.height_m))
+                .collect();
+            let _ = writeln!(
+                s,
+                "- Stage-1 heights per head-on view (m): {}",
+                hs.join(", ")
+            );
+        }
+        if let Some(d) = p.d_adj_m {
+            let _ = writeln!(s, "- accepted d_adj: {:.3} m", d);
+        }
+        if !p.occluded_regions.is_empty() {
+            let rs: Vec<String> = p
+                .occluded_regions
+                .iter()
+                .map(|r| {
+                    format!(
+                        "r{} [{:.3}, {:.3}]{}",
+                        r.round,
+                        r.z_lo_m,
+                        r.z_hi_m,
+                        if r.relevant { "*" } else { "" }
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "- occluded regions (m, * = re-planned): {}",
+                rs.join("; ")
+            );
+        }
+        let s2: Vec<String> = p
+            .viewpoints
+            .iter()
+            .filter(|v| v.stage == 2)
+            .map(|v| {
+                format!(
+                    "#{} BI {} ({} pts)",
+                    v.index,
+                    v.blocking_index.map_or("-".into(), |b| format!("{b:.0}")),
+                    v.points
+                )
+            })
+            .collect();
+        if !s2.is_empty() {
+            let _ = writeln!(s, "- Stage-2 viewpoints: {}", s2.join(", "));
+        }
+        for (kind, organs) in [("leaves", &p.leaves), ("petioles", &p.petioles)] {
+            if organs.is_empty() {
+                continue;
+            }
+            let os: Vec<String> = organs
+                .iter()
+                .map(|o| format!("z {:.3} m ({} pts)", o.centroid_p_m[2], o.points))
+                .collect();
+            let _ = writeln!(s, "- {kind}: {}", os.join(", "));
+        }
+        if let Some(a) = &p.approach {
+            let _ = writeln!(
+                s,
+                "- petiole approach: petiole {} -> {} ({})",
+                a.petiole,
+                if a.reached { "reached" } else { "not reached" },
+                a.detail
+            );
+        }
+        if !p.phase_ms.is_empty() {
+            let ph: Vec<String> = p
+                .phase_ms
+                .iter()
+                .map(|(k, v)| format!("{k} {:.1} s", v / 1e3))
+                .collect();
+            let _ = writeln!(s, "- phase durations: {}", ph.join(", "));
+        }
+        if !p.clouds.is_empty() {
+            let _ = writeln!(s, "- clouds: {}", p.clouds.join(", "));
+        }
+    }
+    if let Some(t) = &run.timing {
+        let _ = writeln!(s, "\n## Tick timing\n");
+        let _ = writeln!(
+            s,
+            "{} ticks at {} Hz, {} overruns, {} skipped.\n",
+            t.ticks, t.rate_hz, t.overruns, t.skipped
+        );
+        let _ = writeln!(s, "| | p50 | p99 | p99.9 | max |\n|---|---|---|---|---|");
+        let _ = writeln!(
+            s,
+            "| lateness (us) | {:.1} | {:.1} | {:.1} | {:.1} |",
+            t.lateness_p50_us, t.lateness_p99_us, t.lateness_p999_us, t.lateness_max_us
+        );
+        let _ = writeln!(
+            s,
+            "| work (us) | {:.1} | {:.1} | {:.1} | {:.1} |",
+            t.work_p50_us, t.work_p99_us, t.work_p999_us, t.work_max_us
+        );
+        if let Some(b) = t.bare_sleep_p99_us {
+            let _ = writeln!(s, "\nBare sleep loop lateness p99: {b:.1} us.");
+        }
+    }
+    if !run.faults.is_empty() {
+        let _ = writeln!(s, "\n## Faults\n");
+        for (k, v) in &run.faults {
+            let _ = writeln!(s, "- {k}: {v}");
+        }
+    }
+    if !figures.is_empty() {
+        let _ = writeln!(s, "\n## Figures\n");
+        for f in figures {
+            let _ = writeln!(s, "![{f}]({f})");
+        }
+    }
+    s
+}

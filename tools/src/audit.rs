@@ -1,6 +1,621 @@
-//! Placeholder: `phenotool audit` lands with its issue.
+//! `phenotool audit LOG [--config F]`: timing audit of a flight log (issue 7 "Timing audit").
+//!
+//! Prints tick lateness and work percentiles (p50 / p99 / p99.9 / max), deadline misses and
+//! overruns, per-job planner durations against their budgets, per-phase mission durations and
+//! fault counts. Exits non-zero when a configured budget is violated, so CI can gate on it:
+//! * tick work p99.9 > `executor.tick_work_budget_us`;
+//! * more than `--allow-misses` ticks woke later than `executor.deadline_miss_us`;
+//! * a planner job's wall time > `--job-tolerance` x its `budgets.<job>.ms` (jobs are anytime and
+//!   stop at their budget; the tolerance absorbs the last quantum) or its quanta > the quanta budget
+//!   x the tolerance;
+//! * dropped telemetry records or corrupt records in the log.
+//!
+//! The budgets come from `--config F` or else from the log's own `EffectiveConfig` record.
+
+use anyhow::Context;
+use rt::config::Config;
+use rt::flightlog::{FlightLogReader, HistogramRecord, LogError, Record, TickHistograms};
+use rt::mission::phase::{Phase, GROUP_NAMES, N_GROUPS};
+use rt::queues::{JobKind, JobStatus};
+use rt::telemetry::Telemetry;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
 #[derive(clap::Args)]
-pub struct Args {}
-pub fn run(_: Args) -> anyhow::Result<()> {
-    anyhow::bail!("audit: not implemented yet")
+pub struct Args {
+    /// The flight log (`flight.log` of a run folder).
+    pub log: PathBuf,
+    /// Budgets from this config instead of the log's effective config.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Deadline misses tolerated before the audit fails.
+    #[arg(long, default_value_t = 0)]
+    pub allow_misses: u64,
+    /// A planner job may exceed its budget by this factor before the audit fails.
+    #[arg(long, default_value_t = 1.25)]
+    pub job_tolerance: f64,
+    /// Print the audit as one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Percentiles of one distribution, microseconds.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Percentiles {
+    pub n: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+impl Percentiles {
+    fn of_hist(h: &HistogramRecord) -> Self {
+        Percentiles {
+            n: h.n,
+            p50_us: h.percentile_ns(0.5) as f64 / 1e3,
+            p99_us: h.percentile_ns(0.99) as f64 / 1e3,
+            p999_us: h.percentile_ns(0.999) as f64 / 1e3,
+            max_us: h.max_ns as f64 / 1e3,
+        }
+    }
+    fn of_samples(v: &mut [f64]) -> Self {
+        if v.is_empty() {
+            return Percentiles::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Percentiles {
+            n: v.len() as u64,
+            p50_us: q(0.5),
+            p99_us: q(0.99),
+            p999_us: q(0.999),
+            max_us: v[v.len() - 1],
+        }
+    }
+}
+
+/// Tick timing section.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct TickAudit {
+    /// `"histograms"` (whole run) or `"periodic"` (only the last periodic summary: the run did
+    /// not end cleanly; p50/p99.9 unknown, reported as p99).
+    pub source: String,
+    pub rate_hz: u32,
+    pub ticks: u64,
+    pub overruns: u64,
+    pub skipped: u64,
+    pub lateness: Percentiles,
+    pub work: Percentiles,
+    pub deadline_misses: u64,
+    pub bare_sleep_lateness: Option<Percentiles>,
+}
+
+/// One planner job kind.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct JobAudit {
+    pub kind: String,
+    pub count: u64,
+    pub done: u64,
+    pub budget_exhausted: u64,
+    pub failed: u64,
+    pub wall: Percentiles,
+    pub quanta_max: u64,
+    pub budget_ms: u64,
+    pub budget_quanta: u64,
+    pub over_budget: u64,
+}
+
+/// Mission time per phase group.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct PhaseAudit {
+    pub group: String,
+    pub total_s: f64,
+    pub entries: u64,
+}
+
+/// The whole audit.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct AuditReport {
+    pub records: u64,
+    pub truncated_tail: bool,
+    pub corrupt_stretches: u64,
+    pub undecodable: u64,
+    pub ticks: Option<TickAudit>,
+    pub jobs: Vec<JobAudit>,
+    pub phases: Vec<PhaseAudit>,
+    pub faults: BTreeMap<String, u64>,
+    pub mission_s: f64,
+    pub violations: Vec<String>,
+}
+
+fn kind_name(k: JobKind) -> String {
+    format!("{k:?}")
+}
+
+/// Audits decoded records against `cfg`'s budgets.
+pub fn audit(
+    records: &[Record],
+    errors: &[LogError],
+    cfg: &Config,
+    allow_misses: u64,
+    job_tolerance: f64,
+) -> AuditReport {
+    let mut a = AuditReport {
+        records: records.len() as u64,
+        ..Default::default()
+    };
+    for e in errors {
+        match e {
+            LogError::Truncated { .. } => a.truncated_tail = true,
+            LogError::Corrupt { .. } => a.corrupt_stretches += 1,
+            _ => a.undecodable += 1,
+        }
+    }
+    let mut hists: Option<&TickHistograms> = None;
+    let mut last_ticks: Option<Telemetry> = None;
+    let mut jobs: BTreeMap<String, (JobAudit, Vec<f64>)> = BTreeMap::new();
+    let mut phase_total = [0f64; N_GROUPS];
+    let mut phase_entries = [0u64; N_GROUPS];
+    let mut last_phase: Option<(Phase, std::time::Duration)> = None;
+    let mut last_t = std::time::Duration::ZERO;
+    let mut counters: BTreeMap<String, u64> = BTreeMap::new();
+    let group_index = |p: Phase| {
+        let name = format!("{:?}", p.group()).to_lowercase();
+        GROUP_NAMES
+            .iter()
+            .position(|g| *g == name)
+            .unwrap_or(N_GROUPS - 1)
+    };
+    for r in records {
+        match r {
+            Record::TickHistograms(h) => hists = Some(h),
+            Record::Telemetry(t) => {
+                last_t = last_t.max(rt::flightlog::telemetry_time(t));
+                match *t {
+                    Telemetry::Ticks { .. } => last_ticks = Some(*t),
+                    Telemetry::Job {
+                        kind,
+                        status,
+                        quanta,
+                        wall_us,
+                        ..
+                    } => {
+                        let b = cfg.budgets.for_job(kind);
+                        let e = jobs.entry(kind_name(kind)).or_insert_with(|| {
+                            (
+                                JobAudit {
+                                    kind: kind_name(kind),
+                                    budget_ms: b.ms,
+                                    budget_quanta: b.quanta,
+                                    ..Default::default()
+                                },
+                                Vec::new(),
+                            )
+                        });
+                        e.0.count += 1;
+                        match status {
+                            JobStatus::Done => e.0.done += 1,
+                            JobStatus::BudgetExhausted => e.0.budget_exhausted += 1,
+                            JobStatus::Failed => e.0.failed += 1,
+                        }
+                        e.0.quanta_max = e.0.quanta_max.max(quanta);
+                        e.1.push(wall_us as f64);
+                        let over_ms =
+                            b.ms > 0 && wall_us as f64 > job_tolerance * b.ms as f64 * 1e3;
+                        let over_q =
+                            b.quanta > 0 && quanta as f64 > job_tolerance * b.quanta as f64;
+                        if over_ms || over_q {
+                            e.0.over_budget += 1;
+                        }
+                    }
+                    Telemetry::Phase { t, phase, .. } => {
+                        if let Some((p, t0)) = last_phase {
+                            let g = group_index(p);
+                            phase_total[g] += t.saturating_sub(t0).as_secs_f64();
+                        }
+                        phase_entries[group_index(phase)] += 1;
+                        last_phase = Some((phase, t));
+                    }
+                    Telemetry::Counters {
+                        pool_exhausted,
+                        jobs_full,
+                        captures_full,
+                        telemetry_dropped,
+                        safety_refusals,
+                        watchdog_trips,
+                        ..
+                    } => {
+                        for (k, v) in [
+                            ("pool_exhausted", pool_exhausted),
+                            ("jobs_full", jobs_full),
+                            ("captures_full", captures_full),
+                            ("telemetry_dropped", telemetry_dropped),
+                            ("safety_refusals", safety_refusals),
+                            ("watchdog_trips", watchdog_trips),
+                        ] {
+                            let e = counters.entry(k.to_string()).or_insert(0);
+                            *e = (*e).max(v);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            Record::DriverCounters(d) => {
+                for (k, v) in &d.counters {
+                    let e = counters.entry(format!("{}.{}", d.driver, k)).or_insert(0);
+                    *e = (*e).max(*v);
+                }
+            }
+            Record::Summary(s) => {
+                for (k, v) in &s.faults {
+                    let e = counters.entry(k.clone()).or_insert(0);
+                    *e = (*e).max(*v);
+                }
+                let e = counters.entry("telemetry_dropped".into()).or_insert(0);
+                *e = (*e).max(s.telemetry_dropped);
+                last_t = last_t.max(s.t);
+            }
+            _ => {}
+        }
+    }
+    if let Some((p, t0)) = last_phase {
+        phase_total[group_index(p)] += last_t.saturating_sub(t0).as_secs_f64();
+    }
+    a.mission_s = last_t.as_secs_f64();
+    let miss_ns = u64::from(cfg.executor.deadline_miss_us) * 1000;
+    a.ticks = if let Some(h) = hists {
+        Some(TickAudit {
+            source: "histograms".into(),
+            rate_hz: h.rate_hz,
+            ticks: h.ticks,
+            overruns: h.overruns,
+            skipped: h.skipped,
+            lateness: Percentiles::of_hist(&h.lateness),
+            work: Percentiles::of_hist(&h.work),
+            deadline_misses: h.lateness.count_at_least_ns(miss_ns),
+            bare_sleep_lateness: h.bare_sleep.as_ref().map(Percentiles::of_hist),
+        })
+    } else if let Some(Telemetry::Ticks {
+        ticks,
+        overruns,
+        skipped,
+        work_p99_ns,
+        work_max_ns,
+        late_p99_ns,
+        late_max_ns,
+        ..
+    }) = last_ticks
+    {
+        let p = |p99: u64, max: u64| Percentiles {
+            n: ticks,
+            p50_us: f64::NAN,
+            p99_us: p99 as f64 / 1e3,
+            p999_us: f64::NAN,
+            max_us: max as f64 / 1e3,
+        };
+        Some(TickAudit {
+            source: "periodic".into(),
+            rate_hz: cfg.executor.rate_hz,
+            ticks,
+            overruns,
+            skipped,
+            lateness: p(late_p99_ns, late_max_ns),
+            work: p(work_p99_ns, work_max_ns),
+            deadline_misses: u64::from(late_max_ns >= miss_ns),
+            bare_sleep_lateness: None,
+        })
+    } else {
+        None
+    };
+    a.jobs = jobs
+        .into_values()
+        .map(|(mut j, mut w)| {
+            j.wall = Percentiles::of_samples(&mut w);
+            j
+        })
+        .collect();
+    a.phases = (0..N_GROUPS)
+        .filter(|g| phase_entries[*g] > 0)
+        .map(|g| PhaseAudit {
+            group: GROUP_NAMES[g].to_string(),
+            total_s: phase_total[g],
+            entries: phase_entries[g],
+        })
+        .collect();
+    a.faults = counters;
+
+    // violations
+    if let Some(t) = &a.ticks {
+        let budget = f64::from(cfg.executor.tick_work_budget_us);
+        let w = if t.work.p999_us.is_nan() {
+            t.work.p99_us
+        } else {
+            t.work.p999_us
+        };
+        if w > budget {
+            a.violations.push(format!(
+                "tick work p99.9 {w:.1} us > executor.tick_work_budget_us {budget}"
+            ));
+        }
+        if t.deadline_misses > allow_misses {
+            a.violations.push(format!(
+                "{} ticks woke >= executor.deadline_miss_us {} us late (allowed {allow_misses})",
+                t.deadline_misses, cfg.executor.deadline_miss_us
+            ));
+        }
+    } else {
+        a.violations
+            .push("no tick timing in the log (no TickHistograms / Ticks records)".into());
+    }
+    for j in &a.jobs {
+        if j.over_budget > 0 {
+            a.violations.push(format!(
+                "planner job {}: {} of {} runs over {job_tolerance} x budget (ms {}, quanta {}); max {:.1} ms",
+                j.kind,
+                j.over_budget,
+                j.count,
+                j.budget_ms,
+                j.budget_quanta,
+                j.wall.max_us / 1e3
+            ));
+        }
+    }
+    if let Some(d) = a.faults.get("telemetry_dropped").filter(|d| **d > 0) {
+        a.violations
+            .push(format!("{d} telemetry records dropped (log queue full)"));
+    }
+    if a.corrupt_stretches > 0 || a.undecodable > 0 {
+        a.violations.push(format!(
+            "log damage: {} corrupt stretches, {} undecodable records",
+            a.corrupt_stretches, a.undecodable
+        ));
+    }
+    a
+}
+
+fn fmt_p(p: &Percentiles) -> String {
+    let f = |x: f64| {
+        if x.is_nan() {
+            "-".to_string()
+        } else {
+            format!("{x:.1}")
+        }
+    };
+    format!(
+        "p50 {} | p99 {} | p99.9 {} | max {} us",
+        f(p.p50_us),
+        f(p.p99_us),
+        f(p.p999_us),
+        f(p.max_us)
+    )
+}
+
+/// Human-readable audit.
+pub fn render(a: &AuditReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "records: {}{}{}",
+        a.records,
+        if a.truncated_tail {
+            " (truncated tail: the run did not end cleanly)"
+        } else {
+            ""
+        },
+        if a.corrupt_stretches > 0 {
+            format!(", {} corrupt stretches skipped", a.corrupt_stretches)
+        } else {
+            String::new()
+        }
+    );
+    let _ = writeln!(s, "mission time: {:.1} s", a.mission_s);
+    if let Some(t) = &a.ticks {
+        let _ = writeln!(
+            s,
+            "ticks ({}): {} at {} Hz, overruns {}, skipped {}, deadline misses {}",
+            t.source, t.ticks, t.rate_hz, t.overruns, t.skipped, t.deadline_misses
+        );
+        let _ = writeln!(s, "  lateness  {}", fmt_p(&t.lateness));
+        let _ = writeln!(s, "  work      {}", fmt_p(&t.work));
+        if let Some(b) = &t.bare_sleep_lateness {
+            let _ = writeln!(s, "  bare sleep lateness {}", fmt_p(b));
+        }
+    }
+    if !a.jobs.is_empty() {
+        let _ = writeln!(s, "planner jobs (wall time; budget ms / quanta):");
+        for j in &a.jobs {
+            let _ = writeln!(
+                s,
+                "  {:<15} n {:>4} (done {}, budget-exhausted {}, failed {}) p50 {:.1} ms, max {:.1} ms, quanta max {} | budget {} ms / {} q | over {}",
+                j.kind,
+                j.count,
+                j.done,
+                j.budget_exhausted,
+                j.failed,
+                j.wall.p50_us / 1e3,
+                j.wall.max_us / 1e3,
+                j.quanta_max,
+                j.budget_ms,
+                j.budget_quanta,
+                j.over_budget
+            );
+        }
+    }
+    if !a.phases.is_empty() {
+        let _ = writeln!(s, "mission phases:");
+        for p in &a.phases {
+            let _ = writeln!(
+                s,
+                "  {:<13} {:>8.1} s ({} entries)",
+                p.group, p.total_s, p.entries
+            );
+        }
+    }
+    if !a.faults.is_empty() {
+        let _ = writeln!(s, "faults:");
+        for (k, v) in &a.faults {
+            let _ = writeln!(s, "  {k}: {v}");
+        }
+    }
+    if a.violations.is_empty() {
+        let _ = writeln!(s, "audit: PASS");
+    } else {
+        let _ = writeln!(s, "audit: FAIL");
+        for v in &a.violations {
+            let _ = writeln!(s, "  violation: {v}");
+        }
+    }
+    s
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let all = FlightLogReader::read_all(&args.log)
+        .with_context(|| format!("reading {}", args.log.display()))?;
+    let cfg = match &args.config {
+        Some(p) => rt::config::load(p)?,
+        None => all
+            .records
+            .iter()
+            .find_map(|r| match r {
+                Record::EffectiveConfig(s) => Some(Config::from_toml_str(s)),
+                _ => None,
+            })
+            .unwrap_or_else(|| Ok(Config::default()))
+            .context("the log's effective config does not validate; pass --config")?,
+    };
+    let a = audit(
+        &all.records,
+        &all.errors,
+        &cfg,
+        args.allow_misses,
+        args.job_tolerance,
+    );
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&a)?);
+    } else {
+        print!("{}", render(&a));
+    }
+    if a.violations.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!("{} budget violation(s)", a.violations.len())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    fn hists(work_us: u64, late_us: u64) -> TickHistograms {
+        let mut l = rt::exec::Histogram::new();
+        let mut w = rt::exec::Histogram::new();
+        for k in 0..10_000u64 {
+            l.record(Duration::from_micros(5 + k % 20));
+            w.record(Duration::from_micros(3 + k % 10));
+        }
+        l.record(Duration::from_micros(late_us));
+        w.record(Duration::from_micros(work_us));
+        TickHistograms {
+            rate_hz: 500,
+            ticks: 10_001,
+            overruns: 0,
+            skipped: 0,
+            lateness: HistogramRecord::from_exec(&l),
+            work: HistogramRecord::from_exec(&w),
+            bare_sleep: None,
+        }
+    }
+
+    fn job(kind: JobKind, status: JobStatus, wall_us: u64) -> Record {
+        Record::Telemetry(Telemetry::Job {
+            t: Duration::from_millis(1),
+            kind,
+            status,
+            quanta: 10,
+            wall_us,
+        })
+    }
+
+    #[test]
+    fn clean_log_passes() {
+        let cfg = Config::default();
+        let recs = vec![
+            Record::TickHistograms(hists(20, 30)),
+            job(JobKind::Segment, JobStatus::Done, 1_000_000),
+        ];
+        let a = audit(&recs, &[], &cfg, 0, 1.25);
+        assert!(a.violations.is_empty(), "{:?}", a.violations);
+        let t = a.ticks.unwrap();
+        assert!(t.work.p50_us >= 7.0 && t.work.p50_us <= 9.0, "{:?}", t.work);
+        assert_eq!(t.work.max_us, 20.0);
+        assert_eq!(a.jobs[0].budget_ms, cfg.budgets.segment.ms);
+    }
+
+    #[test]
+    fn budget_violations_fail_the_audit() {
+        let mut cfg = Config::default();
+        cfg.executor.tick_work_budget_us = 8;
+        let recs = vec![
+            Record::TickHistograms(hists(20, 5_000)),
+            // segment budget 5000 ms; 7 s is over 1.25x
+            job(JobKind::Segment, JobStatus::BudgetExhausted, 7_000_000),
+        ];
+        let a = audit(&recs, &[], &cfg, 0, 1.25);
+        let v = a.violations.join("\n");
+        assert!(v.contains("tick work p99.9"), "{v}");
+        assert!(v.contains("deadline_miss_us"), "{v}");
+        assert!(v.contains("planner job Segment"), "{v}");
+        assert_eq!(a.ticks.unwrap().deadline_misses, 1);
+        assert_eq!(a.jobs[0].budget_exhausted, 1);
+        // the late tick is tolerated when allowed
+        let a = audit(&recs, &[], &cfg, 1, 10.0);
+        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
+    }
+
+    #[test]
+    fn missing_timing_and_drops_are_violations() {
+        let cfg = Config::default();
+        let recs = vec![Record::Telemetry(Telemetry::Counters {
+            t: Duration::from_secs(2),
+            pool_exhausted: 0,
+            jobs_full: 1,
+            captures_full: 0,
+            telemetry_dropped: 3,
+            safety_refusals: 0,
+            watchdog_trips: 2,
+        })];
+        let a = audit(&recs, &[], &cfg, 0, 1.25);
+        assert_eq!(a.faults["watchdog_trips"], 2);
+        assert_eq!(a.violations.len(), 2, "{:?}", a.violations);
+        assert!((a.mission_s - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn phase_durations_accumulate_per_group() {
+        let cfg = Config::default();
+        let ph = |ms: u64, phase: Phase| {
+            Record::Telemetry(Telemetry::Phase {
+                t: Duration::from_millis(ms),
+                plant: None,
+                marker_id: None,
+                phase,
+                note: rt::telemetry::Note::None,
+            })
+        };
+        let recs = vec![
+            ph(0, Phase::DriveRow),
+            ph(2000, Phase::Sweep),
+            ph(5000, Phase::DriveRow),
+            ph(6000, Phase::EndOfRow),
+            Record::TickHistograms(hists(5, 5)),
+        ];
+        let a = audit(&recs, &[], &cfg, 0, 1.25);
+        let get = |g: &str| a.phases.iter().find(|p| p.group == g).unwrap().total_s;
+        assert!((get("drive") - 3.0).abs() < 1e-9, "{:?}", a.phases);
+        assert!((get("localization") - 3.0).abs() < 1e-9, "{:?}", a.phases);
+    }
 }

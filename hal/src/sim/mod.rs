@@ -33,6 +33,7 @@ pub mod geometry;
 pub mod marker;
 pub mod mount;
 pub mod plant;
+pub mod ply;
 pub mod rig;
 pub mod shared;
 pub mod ugv;

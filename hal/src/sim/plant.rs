@@ -202,7 +202,8 @@ fn grow_once<R: Rng>(cfg: &PlantConfig, rng: &mut R, stem_len: f64) -> PlantMode
 
     // --- nodes ---
     let [imin, imax] = cfg.internode_range_m;
-    let lo = ((stem_len / imax).ceil() as usize).clamp(cfg.nodes_range[0], cfg.nodes_range[1]);
+    let lo = ((stem_len / (0.5 * (imin + imax))).ceil() as usize)
+        .clamp(cfg.nodes_range[0], cfg.nodes_range[1]);
     let hi = ((stem_len / imin).floor() as usize).clamp(cfg.nodes_range[0], cfg.nodes_range[1]);
     let n_nodes = if hi > lo { rng.gen_range(lo..=hi) } else { lo };
     // internode weights; nodes span [first, stem_len - apex]
@@ -444,7 +445,7 @@ mod tests {
             assert_eq!(t.leaf_count, t.node_count);
             for (a, b) in t.nodes.iter().zip(t.nodes.iter().skip(1)) {
                 let dz = b.position_p.z - a.position_p.z;
-                assert!(dz > 0.02 && dz < 0.1, "internode {dz}");
+                assert!(dz > 0.02 && dz < 0.09, "internode {dz}");
             }
             for n in &t.nodes {
                 assert!(n.petiole_length_m >= 0.03 && n.petiole_length_m <= 0.15);

@@ -4,17 +4,20 @@
 //!
 //! - [`mock_tm`]: a TM5-900 peer (Modbus TCP status server + Listen Node server).
 //! - [`mock_ugv`]: an AgileX protocol-V2 UGV peer over cannelloni UDP (or SocketCAN).
+//! - [`loopback`]: both mocks plus the real drivers connected to them (`hal = "loopback"`).
 //! - [`fault_plan`]: scripted faults (drop, delay, stall, corrupt, disconnect, e-stop, ...).
 //!
 //! The library depends on `hal` only, so the control process can link it for
 //! `hal = "loopback"`.
 
 pub mod fault_plan;
+pub mod loopback;
 pub mod mock_tm;
 pub mod mock_ugv;
 pub mod stats;
 
 pub use fault_plan::{Channel, Corruption, Fault, FaultEvent, FaultPlan, FaultSchedule};
+pub use loopback::{start_loopback, LoopbackError, LoopbackOptions, LoopbackRig};
 pub use mock_tm::{MockTm, MockTmConfig, MockTmHandle};
 pub use mock_ugv::{MockUgv, MockUgvConfig, MockUgvHandle};
 

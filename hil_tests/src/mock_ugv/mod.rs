@@ -359,14 +359,27 @@ impl Peer {
                 continue;
             };
             self.stats.frames_rx.inc();
-            if dead {
-                continue;
-            }
             match AgxMessage::decode(&f) {
+                Ok(m) if dead => self.record_while_dead(m, now),
                 Ok(m) => self.handle(m, now),
                 Err(DecodeError::UnknownId(_)) => self.stats.frames_unknown.inc(),
                 Err(_) => self.stats.datagrams_bad.inc(),
             }
+        }
+    }
+
+    /// A dead vehicle obeys nothing, but the audit trail keeps what was sent to it.
+    fn record_while_dead(&mut self, m: AgxMessage, now: Instant) {
+        if let AgxMessage::MotionCommand(mc) = m {
+            self.stats.motion_cmds.inc();
+            let t = now - self.start;
+            self.lock().commands.push(MotionCmdRecord {
+                t,
+                at: now,
+                linear_mps: mc.linear_mps(),
+                angular_radps: mc.angular_radps(),
+                accepted: false,
+            });
         }
     }
 

@@ -1,0 +1,522 @@
+//! Issue 7 scenarios 2-7 at the driver level: the real `hal` drivers (`Tm5Driver`, `UgvLink`
+//! over cannelloni UDP) against the mock peers of the loopback rig, with faults injected into
+//! the peers. A minimal "controller" loop in each test plays the control process's reaction
+//! (SafeStop = `UgvCommand::Stop` + `ArmCommand::StopAndClear`); the mission-level versions
+//! need the rt wiring (see the crate README / report).
+//!
+//! Each test prints the measured detection latency (`cargo test -- --nocapture`). Every wait
+//! is bounded.
+
+use hal::{Arm, ArmCommand, Clock, RealClock, Ugv, UgvCommand, VehicleState};
+use hil_tests::{
+    start_loopback, Channel, Corruption, Fault, FaultEvent, LoopbackOptions, LoopbackRig,
+};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn rig(opts: LoopbackOptions) -> (LoopbackRig, Arc<RealClock>) {
+    let clock = Arc::new(RealClock::new());
+    let r = start_loopback(opts, clock.clone()).expect("rig starts");
+    r.wait_ready(Duration::from_secs(3)).expect("drivers ready");
+    (r, clock)
+}
+
+/// Polls `f` every millisecond until it returns `Some` or `within` passes.
+fn wait_for<T>(within: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = Instant::now() + within;
+    while Instant::now() < end {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    None
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// Scenario 2: the UGV peer dies mid-drive. Feedback loss is seen within the 100 ms limit
+/// (+ one feedback period), SafeStop sends no motion afterwards, and after the peer returns
+/// (in standby, as a rebooted vehicle) CAN mode is re-enabled and driving resumes.
+#[test]
+fn s2_ugv_peer_death_safe_stop_and_resume() {
+    let (mut r, clock) = rig(LoopbackOptions::default());
+    let limit = Duration::from_millis(100);
+    // Drive for 300 ms, refreshing the command like the rt tick does.
+    let drive_until = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < drive_until {
+        r.ugv
+            .command(UgvCommand::Motion {
+                linear_mps: 0.3,
+                angular_radps: 0.0,
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(r.mock_ugv.snapshot().drive.linear_mps > 0.1, "driving");
+    let killed = r.mock_ugv.inject(
+        FaultEvent::at(
+            0,
+            Fault::Disconnect {
+                channel: Channel::Can,
+            },
+        )
+        .for_ms(800),
+    );
+    // Controller loop: keep commanding until the feedback age exceeds the limit.
+    let detected = wait_for(Duration::from_secs(1), || {
+        let fb = r.ugv.feedback()?;
+        let age = clock.now().saturating_sub(fb.stamp);
+        if age > limit {
+            Some(Instant::now())
+        } else {
+            let _ = r.ugv.command(UgvCommand::Motion {
+                linear_mps: 0.3,
+                angular_radps: 0.0,
+            });
+            None
+        }
+    })
+    .expect("feedback loss detected");
+    r.ugv.command(UgvCommand::Stop).unwrap(); // SafeStop
+    let latency = detected - killed;
+    println!(
+        "s2: UGV feedback loss detected after {:.1} ms (limit 100 ms)",
+        ms(latency)
+    );
+    // The newest frame may have arrived up to one feedback period (20 ms) before the death.
+    assert!(
+        latency + Duration::from_millis(25) >= limit,
+        "detected before the limit: {latency:?}"
+    );
+    assert!(
+        latency <= limit + Duration::from_millis(45),
+        "detected late: {latency:?}"
+    );
+    // Wait for the peer to return.
+    let back = wait_for(Duration::from_secs(2), || {
+        r.ugv
+            .feedback()
+            .filter(|fb| clock.now().saturating_sub(fb.stamp) < Duration::from_millis(30))
+            .map(|_| Instant::now())
+    })
+    .expect("peer returned");
+    println!(
+        "s2: feedback back {:.1} ms after the peer returned",
+        ms(back - (killed + Duration::from_millis(800)))
+    );
+    // No non-zero 0x111 after SafeStop (allow the frames already on the wire: one period).
+    let cut = detected + Duration::from_millis(25);
+    let late: Vec<_> = r
+        .mock_ugv
+        .commands()
+        .into_iter()
+        .filter(|c| c.at > cut && (c.linear_mps != 0.0 || c.angular_radps != 0.0))
+        .collect();
+    assert!(late.is_empty(), "motion after SafeStop: {late:?}");
+    // The rebooted vehicle is in standby: re-enable CAN control and resume.
+    let fb = r.ugv.feedback().unwrap();
+    assert_eq!(fb.control_mode, 0, "rebooted into standby");
+    r.ugv.command(UgvCommand::EnableCanControl).unwrap();
+    let resumed = wait_for(Duration::from_secs(1), || {
+        let _ = r.ugv.command(UgvCommand::Motion {
+            linear_mps: 0.2,
+            angular_radps: 0.0,
+        });
+        (r.mock_ugv.snapshot().drive.linear_mps > 0.05).then_some(())
+    });
+    assert!(
+        resumed.is_some(),
+        "driving resumed after CAN mode re-enabled"
+    );
+    r.ugv.command(UgvCommand::Stop).unwrap();
+    assert!(r.ugv.stats().rx_frames > 0);
+    r.ugv.shutdown();
+}
+
+/// Scenario 3: the UGV e-stop bit is set. The link sees it at the frame's arrival (within one
+/// feedback period); the reacting tick stops the arm (`StopAndClearBuffer()` reaches the TM)
+/// and zeroes UGV motion.
+#[test]
+fn s3_ugv_estop_stops_arm_and_ugv() {
+    let (mut r, _clock) = rig(LoopbackOptions::default());
+    // A slow long arm move (J1 to 90 deg at 10 %: ~5 s), the UGV driving.
+    r.arm
+        .command(ArmCommand::MoveJoints {
+            target_rad: [90f64.to_radians(), 0.0, 0.0, 0.0, 0.0, 0.0],
+            speed_frac: 0.1,
+            tag: 1,
+        })
+        .unwrap();
+    let t_drive = Instant::now();
+    while t_drive.elapsed() < Duration::from_millis(200) {
+        r.ugv
+            .command(UgvCommand::Motion {
+                linear_mps: 0.3,
+                angular_radps: 0.0,
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(r.mock_tm.moving(), "arm moving before the e-stop");
+    let pressed = r
+        .mock_ugv
+        .inject(FaultEvent::at(0, Fault::EStop).for_ms(5000));
+    // Controller tick at 2 ms: on e-stop, StopAndClear + Stop in the same tick.
+    let seen = wait_for(Duration::from_millis(500), || {
+        let fb = r.ugv.feedback()?;
+        if fb.vehicle_state == VehicleState::EStop {
+            r.arm.command(ArmCommand::StopAndClear).unwrap();
+            r.ugv.command(UgvCommand::Stop).unwrap();
+            Some(Instant::now())
+        } else {
+            let _ = r.ugv.command(UgvCommand::Motion {
+                linear_mps: 0.3,
+                angular_radps: 0.0,
+            });
+            None
+        }
+    })
+    .expect("e-stop seen");
+    println!(
+        "s3: e-stop seen by UgvLink {:.1} ms after it was pressed (feedback period 20 ms)",
+        ms(seen - pressed)
+    );
+    assert!(seen - pressed <= Duration::from_millis(45));
+    // The TM receives StopAndClearBuffer() and stops.
+    let stopped = wait_for(Duration::from_millis(500), || {
+        (r.mock_tm.stats.stop_and_clear.get() == 1).then(Instant::now)
+    })
+    .expect("StopAndClearBuffer reached the arm");
+    println!(
+        "s3: StopAndClearBuffer() at the TM {:.1} ms after the e-stop was seen",
+        ms(stopped - seen)
+    );
+    assert!(stopped - seen <= Duration::from_millis(50));
+    let q = r.mock_tm.joints_rad();
+    std::thread::sleep(Duration::from_millis(50));
+    assert_eq!(r.mock_tm.joints_rad(), q, "arm stopped");
+    assert!(!r.mock_tm.moving());
+    assert_eq!(r.ugv.stats().estop_events, 1, "e-stop counted once");
+    // Zero UGV motion: no non-zero 0x111 after the reacting tick (+ one period on the wire).
+    let late = r
+        .mock_ugv
+        .commands()
+        .into_iter()
+        .filter(|c| c.at > seen + Duration::from_millis(25) && c.linear_mps != 0.0)
+        .count();
+    assert_eq!(late, 0);
+}
+
+/// Scenario 4: the Modbus server stalls for 2 s, then recovers. The arm-state age passes the
+/// 200 ms watchdog limit, the driver reconnects and fresh samples flow again; a move commanded
+/// afterwards completes.
+#[test]
+fn s4_modbus_stall_2s_detect_reconnect_continue() {
+    let (mut r, clock) = rig(LoopbackOptions::default());
+    let limit = Duration::from_millis(200);
+    let stall = Duration::from_millis(2000);
+    let t0 = r.mock_tm.inject(
+        FaultEvent::at(
+            0,
+            Fault::Stall {
+                channel: Channel::Modbus,
+            },
+        )
+        .for_ms(2000),
+    );
+    let detected = wait_for(Duration::from_secs(1), || {
+        let s = r.arm.state()?;
+        (clock.now().saturating_sub(s.stamp) > limit).then(Instant::now)
+    })
+    .expect("stale arm state detected");
+    println!(
+        "s4: arm state older than 200 ms {:.1} ms after the stall began",
+        ms(detected - t0)
+    );
+    assert!(detected - t0 <= limit + Duration::from_millis(40));
+    // Fresh samples after the stall ends.
+    let end = t0 + stall;
+    let fresh = wait_for(Duration::from_secs(5), || {
+        let s = r.arm.state()?;
+        (Instant::now() > end && clock.now().saturating_sub(s.stamp) < Duration::from_millis(40))
+            .then(Instant::now)
+    })
+    .expect("samples resumed");
+    let recovery = fresh.saturating_duration_since(end);
+    println!(
+        "s4: samples resumed {:.1} ms after the stall ended (reconnect backoff)",
+        ms(recovery)
+    );
+    let st = r.arm.stats();
+    assert!(st.modbus_timeouts >= 1, "{st:?}");
+    assert!(st.modbus_connects >= 2, "reconnected: {st:?}");
+    assert!(
+        recovery < Duration::from_millis(2500),
+        "bounded recovery: {recovery:?}"
+    );
+    // The mission continues: a move completes.
+    r.arm
+        .command(ArmCommand::MoveJoints {
+            target_rad: [0.2, 0.0, 0.0, 0.0, 0.0, 0.0],
+            speed_frac: 1.0,
+            tag: 7,
+        })
+        .unwrap();
+    let done = wait_for(Duration::from_secs(2), || {
+        r.arm.state().filter(|s| s.completed_tag == 7)
+    });
+    assert!(done.is_some(), "move after recovery completed");
+}
+
+/// Scenario 5: Modbus exception and malformed replies are typed, counted, never a panic; the
+/// sample stream continues.
+#[test]
+fn s5_modbus_exceptions_and_malformed_replies_counted() {
+    let (r, clock) = rig(LoopbackOptions::default());
+    let f = &r.mock_tm;
+    f.inject(FaultEvent::at(0, Fault::ModbusException { code: 4 }).times(5));
+    std::thread::sleep(Duration::from_millis(300));
+    for c in [
+        Corruption::BadTransactionId,
+        Corruption::BadProtocolId,
+        Corruption::Garbage,
+        Corruption::Truncated,
+    ] {
+        f.inject(FaultEvent::at(
+            0,
+            Fault::Corrupt {
+                channel: Channel::Modbus,
+                corruption: c,
+            },
+        ));
+        std::thread::sleep(Duration::from_millis(400));
+    }
+    let st = r.arm.stats();
+    println!("s5: driver counters {st:?}");
+    println!(
+        "s5: mock sent {} exceptions, corrupted {} replies",
+        f.stats.modbus_exceptions.get(),
+        f.stats.modbus_corrupted.get()
+    );
+    assert_eq!(f.stats.modbus_exceptions.get(), 5);
+    assert_eq!(f.stats.modbus_corrupted.get(), 4);
+    assert_eq!(st.modbus_exceptions, 5, "every exception counted");
+    // Short replies and damaged ADUs: malformed or transport errors, each counted.
+    let damaged = st.modbus_malformed + st.modbus_timeouts + st.modbus_disconnects;
+    assert!(damaged >= 4, "every damaged reply counted: {st:?}");
+    assert!(
+        st.modbus_connects >= 2,
+        "reconnected after damaged framing: {st:?}"
+    );
+    // Still sampling.
+    let s = wait_for(Duration::from_secs(2), || {
+        r.arm
+            .state()
+            .filter(|s| clock.now().saturating_sub(s.stamp) < Duration::from_millis(40))
+    });
+    assert!(s.is_some(), "fresh samples after the faults");
+}
+
+/// Scenario 5, short replies (fewer registers / bits than asked): counted as malformed and the
+/// sample stream continues. In debug builds tokio-modbus 0.17's client `debug_assert_eq!`s the
+/// register count (client/mod.rs:182) and panics the driver's I/O thread instead, so this runs
+/// in release builds only (the README's test command is `--release`).
+#[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "tokio-modbus 0.17 debug_assert panics on short replies in debug builds"
+)]
+fn s5b_short_modbus_replies_counted_not_fatal() {
+    let (r, clock) = rig(LoopbackOptions::default());
+    r.mock_tm.inject(
+        FaultEvent::at(
+            0,
+            Fault::Corrupt {
+                channel: Channel::Modbus,
+                corruption: Corruption::ShortReply,
+            },
+        )
+        .times(4),
+    );
+    std::thread::sleep(Duration::from_millis(400));
+    let st = r.arm.stats();
+    println!("s5b: driver counters {st:?}");
+    assert_eq!(r.mock_tm.stats.modbus_corrupted.get(), 4);
+    assert!(st.modbus_malformed >= 4, "{st:?}");
+    let s = wait_for(Duration::from_secs(1), || {
+        r.arm
+            .state()
+            .filter(|s| clock.now().saturating_sub(s.stamp) < Duration::from_millis(40))
+    });
+    assert!(s.is_some(), "fresh samples after short replies");
+}
+
+fn move_cmd(j1_deg: f64, tag: u32) -> ArmCommand {
+    ArmCommand::MoveJoints {
+        target_rad: [j1_deg.to_radians(), 0.0, 0.0, 0.0, 0.0, 0.0],
+        speed_frac: 1.0,
+        tag,
+    }
+}
+
+/// Scenario 6: Listen Node ERROR / CPERR replies and a dropped reply / dropped connection
+/// mid-motion: counted and visible, nothing executed twice.
+#[test]
+fn s6_listen_node_error_cperr_drop_no_duplicate_motion() {
+    let opts = LoopbackOptions {
+        tm_driver: hal::tm::Tm5Config {
+            script_reply_timeout_ms: 300,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let (mut r, _clock) = rig(opts);
+    // ERROR: not executed, typed and counted, the tag is dropped.
+    r.mock_tm.inject(FaultEvent::at(0, Fault::ListenNodeError));
+    let t = Instant::now();
+    r.arm.command(move_cmd(10.0, 1)).unwrap();
+    let st = wait_for(Duration::from_secs(1), || {
+        r.arm
+            .status()
+            .filter(|s| s.last_script_error_line.is_some())
+    })
+    .expect("ERROR reply seen");
+    println!("s6: ERROR reply visible after {:.1} ms", ms(t.elapsed()));
+    assert_eq!(st.pending_tags, 0, "rejected move's tag dropped");
+    assert_eq!(r.arm.stats().ln_script_errors, 1);
+    assert!(r.mock_tm.motions().is_empty());
+
+    // CPERR: not executed, counted, code visible.
+    r.mock_tm
+        .inject(FaultEvent::at(0, Fault::ListenNodeCperr { code: 0x04 }));
+    let t = Instant::now();
+    r.arm.command(move_cmd(10.0, 2)).unwrap();
+    let st = wait_for(Duration::from_secs(1), || {
+        r.arm.status().filter(|s| s.last_cperr.is_some())
+    })
+    .expect("CPERR seen");
+    println!("s6: CPERR 04 visible after {:.1} ms", ms(t.elapsed()));
+    assert_eq!(st.last_cperr.map(|c| c.code()), Some(0x04));
+    assert_eq!(r.arm.stats().ln_cperr, 1);
+    assert!(r.mock_tm.motions().is_empty());
+
+    // Dropped reply: the script ran once at the TM, the driver times out the reply but never
+    // re-sends; the tag still completes (queried via TMSTA 01).
+    r.mock_tm.inject(FaultEvent::at(
+        0,
+        Fault::Drop {
+            channel: Channel::ListenNode,
+        },
+    ));
+    let sent_before = r.arm.stats().ln_scripts_sent;
+    r.arm.command(move_cmd(20.0, 3)).unwrap();
+    let done = wait_for(Duration::from_secs(2), || {
+        r.arm.state().filter(|s| s.completed_tag >= 3)
+    });
+    assert!(done.is_some(), "tag 3 completed despite the lost reply");
+    wait_for(Duration::from_secs(1), || {
+        (r.arm.stats().ln_timeouts >= 1).then_some(())
+    })
+    .expect("lost reply counted as a timeout");
+    assert_eq!(
+        r.arm.stats().ln_scripts_sent,
+        sent_before + 1,
+        "never re-sent"
+    );
+    assert_eq!(r.mock_tm.motions().len(), 1, "executed exactly once");
+
+    // Connection dropped mid-motion: detected, reconnected, the motion is not repeated.
+    r.arm.command(move_cmd(-40.0, 4)).unwrap();
+    wait_for(Duration::from_millis(500), || {
+        r.mock_tm.moving().then_some(())
+    })
+    .expect("moving");
+    let cut = r.mock_tm.inject(FaultEvent::at(
+        0,
+        Fault::Disconnect {
+            channel: Channel::ListenNode,
+        },
+    ));
+    let lost = wait_for(Duration::from_secs(1), || {
+        r.arm
+            .status()
+            .filter(|s| !s.listen_connected)
+            .map(|_| Instant::now())
+    })
+    .expect("connection loss seen");
+    println!("s6: Listen Node connection loss seen {:.1} ms after the peer cut it (tag polls every 50 ms)", ms(lost - cut));
+    let back = wait_for(Duration::from_secs(2), || {
+        r.arm
+            .status()
+            .filter(|s| s.listen_connected)
+            .map(|_| Instant::now())
+    })
+    .expect("reconnected");
+    println!(
+        "s6: Listen Node reconnected {:.1} ms after the loss",
+        ms(back - lost)
+    );
+    std::thread::sleep(Duration::from_millis(600)); // let the move finish at the TM
+    let motions = r.mock_tm.motions();
+    assert_eq!(motions.len(), 2, "no duplicated motion: {motions:?}");
+    assert!(motions.iter().all(|m| m.completed));
+    assert_eq!(r.arm.stats().ln_disconnects, 1);
+    // Mission continues: a new move after the reconnect completes.
+    r.arm.command(move_cmd(0.0, 5)).unwrap();
+    let done = wait_for(Duration::from_secs(2), || {
+        r.arm.state().filter(|s| s.completed_tag >= 5)
+    });
+    assert!(done.is_some());
+    let scripts = r.mock_tm.scripts();
+    let mut ptp_ids: Vec<_> = scripts
+        .iter()
+        .filter(|s| s.script.starts_with("PTP"))
+        .map(|s| s.id.clone())
+        .collect();
+    let n = ptp_ids.len();
+    ptp_ids.dedup();
+    assert_eq!(ptp_ids.len(), n, "no script id sent twice");
+}
+
+/// Scenario 7: corrupt CAN traffic (wrong DLC, unknown ids, bad cannelloni version,
+/// truncated datagrams, bad frame length): each rejected and counted; valid feedback keeps
+/// flowing.
+#[test]
+fn s7_corrupt_can_rejected_and_counted() {
+    let (r, clock) = rig(LoopbackOptions::default());
+    let before = r.ugv.stats();
+    let inject = |c: Corruption, n: u32| {
+        r.mock_ugv.inject(
+            FaultEvent::at(
+                0,
+                Fault::Corrupt {
+                    channel: Channel::Can,
+                    corruption: c,
+                },
+            )
+            .times(n),
+        );
+        std::thread::sleep(Duration::from_millis(20 * u64::from(n) + 60));
+    };
+    inject(Corruption::WrongDlc, 3);
+    inject(Corruption::UnknownId, 2);
+    inject(Corruption::BadVersion, 4);
+    inject(Corruption::Truncated, 2);
+    inject(Corruption::BadLength, 1);
+    let st = r.ugv.stats();
+    println!("s7: link counters {st:?}");
+    assert_eq!(st.wrong_dlc - before.wrong_dlc, 3);
+    assert_eq!(st.unknown_id - before.unknown_id, 2);
+    // Bad version (4), truncated (2) and bad length (1) datagrams: rejected by the transport.
+    assert_eq!(st.transport_decode - before.transport_decode, 7, "{st:?}");
+    assert_eq!(r.mock_ugv.stats.feedback_corrupted.get(), 12);
+    let fb = r.ugv.feedback().expect("feedback");
+    assert!(
+        clock.now().saturating_sub(fb.stamp) < Duration::from_millis(60),
+        "valid feedback keeps flowing"
+    );
+    assert_eq!(fb.vehicle_state, VehicleState::Normal);
+}

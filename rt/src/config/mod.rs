@@ -30,8 +30,8 @@ pub use mission_params::{
     RecoveryPolicy, Stage1Config, Stage2Config,
 };
 pub use planner_params::{
-    FilterConfig, IcpConfig, OcclusionConfig, PlannerConfig, SeaConfig, SegmentationConfig,
-    ViewpointConfig,
+    FilterConfig, IcpConfig, IkSection, OcclusionConfig, PlannerConfig, SeaConfig,
+    SegmentationConfig, ViewpointConfig,
 };
 pub use pose::PoseConfig;
 pub use runtime::{
@@ -60,6 +60,7 @@ pub struct Config {
     pub pools: PoolConfig,
     pub budgets: BudgetConfig,
     pub planner: PlannerConfig,
+    pub ik: IkSection,
     pub localization: LocalizationConfig,
     pub stage1: Stage1Config,
     pub stage2: Stage2Config,
@@ -87,6 +88,7 @@ impl Default for Config {
             pools: PoolConfig::default(),
             budgets: BudgetConfig::default(),
             planner: PlannerConfig::default(),
+            ik: IkSection::default(),
             localization: LocalizationConfig::default(),
             stage1: Stage1Config::default(),
             stage2: Stage2Config::default(),
@@ -162,6 +164,7 @@ impl Config {
         v.section("pools", |v| self.pools.validate(v));
         v.section("budgets", |v| self.budgets.validate(v));
         v.section("planner", |v| self.planner.validate(v));
+        v.section("ik", |v| self.ik.validate(v));
         v.section("localization", |v| self.localization.validate(v));
         v.section("stage1", |v| self.stage1.validate(v));
         v.section("stage2", |v| self.stage2.validate(v));

@@ -40,6 +40,8 @@ pub struct FilterConfig {
     pub tol_ece_m: f64,
     /// `N_noise`: minimum cluster size kept.
     pub n_noise: u32,
+    /// Speed option (not in the thesis): cluster voxel centroids of this size (0 = exact ECE).
+    pub ece_voxel_m: f64,
 }
 
 impl Default for FilterConfig {
@@ -54,6 +56,7 @@ impl Default for FilterConfig {
             roi_z_m: [0.0, 1.56],
             tol_ece_m: 0.01,
             n_noise: 100,
+            ece_voxel_m: 0.0,
         }
     }
 }
@@ -70,6 +73,8 @@ pub struct IcpConfig {
     pub eps_m: f64,
     /// Voxel size for de-duplicating the merged cloud (0 = keep every point).
     pub merge_voxel_m: f64,
+    /// Minimum correspondences for an ICP update (fewer = keep the prior pose).
+    pub min_pairs: u32,
 }
 
 impl Default for IcpConfig {
@@ -79,6 +84,7 @@ impl Default for IcpConfig {
             iter_icp: 50,
             eps_m: 1e-6,
             merge_voxel_m: 0.002,
+            min_pairs: 50,
         }
     }
 }
@@ -107,6 +113,14 @@ pub struct SeaConfig {
     pub d_adj_max_m: f64,
     /// `eta_sp_th`: stem/plant height ratio to accept a stem.
     pub eta_sp_th: f64,
+    /// Half width of the distance gain `g_d` around `d_th`.
+    pub d_gain_half_width_m: f64,
+    /// Scale of all SEA/occlusion/segmentation lengths (1 = thesis values for a ~0.6 m melon).
+    pub length_scale: f64,
+    /// Bound on SEA start chains explored (0 = unlimited).
+    pub max_chains: u64,
+    /// Adapt lengths to the estimated stem thickness (not in the thesis).
+    pub adapt_to_stem: bool,
 }
 
 impl Default for SeaConfig {
@@ -123,6 +137,10 @@ impl Default for SeaConfig {
             d_adj_step_m: 0.005,
             d_adj_max_m: 0.10,
             eta_sp_th: 0.85,
+            d_gain_half_width_m: 0.1,
+            length_scale: 1.0,
+            max_chains: 0,
+            adapt_to_stem: false,
         }
     }
 }
@@ -139,6 +157,8 @@ pub struct OcclusionConfig {
     pub l_min_m: f64,
     /// `h_reach_min`: lowest reachable region centre.
     pub h_reach_min_m: f64,
+    /// Drop regions touching the stem's lowest / highest bin.
+    pub exclude_stem_ends: bool,
 }
 
 impl Default for OcclusionConfig {
@@ -148,6 +168,7 @@ impl Default for OcclusionConfig {
             k_sigma: 1.0,
             l_min_m: 0.02,
             h_reach_min_m: 0.10,
+            exclude_stem_ends: true,
         }
     }
 }
@@ -230,6 +251,7 @@ impl PlannerConfig {
             v.ordered_pair("roi_z_m", f.roi_z_m);
             v.positive_f("tol_ece_m", f.tol_ece_m, 0.5);
             v.range("n_noise", f.n_noise, 1, 1_000_000);
+            v.range_f("ece_voxel_m", f.ece_voxel_m, 0.0, 0.1);
         });
         v.section("icp", |v| {
             let c = &self.icp;
@@ -237,6 +259,7 @@ impl PlannerConfig {
             v.range("iter_icp", c.iter_icp, 1, 10_000);
             v.positive_f("eps_m", c.eps_m, 0.1);
             v.range_f("merge_voxel_m", c.merge_voxel_m, 0.0, 0.1);
+            v.range("min_pairs", c.min_pairs, 3, 1_000_000);
         });
         v.section("sea", |v| {
             let s = &self.sea;
@@ -261,6 +284,8 @@ impl PlannerConfig {
                 );
             }
             v.range_f("eta_sp_th", s.eta_sp_th, 0.0, 1.0);
+            v.positive_f("d_gain_half_width_m", s.d_gain_half_width_m, 1.0);
+            v.positive_f("length_scale", s.length_scale, 100.0);
         });
         v.section("occlusion", |v| {
             let o = &self.occlusion;
@@ -304,5 +329,71 @@ impl PlannerConfig {
             v.positive_f("tol_org_m", s.tol_org_m, 0.5);
             v.range("min_org", s.min_org, 1, 1_000_000);
         });
+    }
+}
+
+/// `[ik]`: numerical IK of the TM5-900 (hal::kinematics, LM with seeds).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IkSection {
+    /// LM iterations from the current joints and when refining the best candidates.
+    pub max_iters: u32,
+    /// LM iterations for each further seed.
+    pub short_iters: u32,
+    pub tol_pos_m: f64,
+    pub tol_rot_rad: f64,
+    /// Initial damping.
+    pub lambda0: f64,
+    /// Seeds tried after the current joints (<= hal's `MAX_SEEDS` = 32).
+    pub n_seeds: u32,
+    /// Converged solutions compared when the current-joint seed fails.
+    pub max_solutions: u32,
+    /// Weight of one metre of position error relative to one radian.
+    pub rot_weight_m_per_rad: f64,
+}
+
+impl Default for IkSection {
+    fn default() -> Self {
+        IkSection {
+            max_iters: 100,
+            short_iters: 20,
+            tol_pos_m: 1e-6,
+            tol_rot_rad: 1e-6,
+            lambda0: 0.01,
+            n_seeds: 32,
+            max_solutions: 2,
+            rot_weight_m_per_rad: 0.3,
+        }
+    }
+}
+
+impl IkSection {
+    pub fn to_hal(&self) -> hal::kinematics::IkConfig {
+        hal::kinematics::IkConfig {
+            max_iters: self.max_iters,
+            short_iters: self.short_iters,
+            tol_pos_m: self.tol_pos_m,
+            tol_rot_rad: self.tol_rot_rad,
+            lambda0: self.lambda0,
+            n_seeds: self.n_seeds as usize,
+            max_solutions: self.max_solutions as usize,
+            rot_weight_m_per_rad: self.rot_weight_m_per_rad,
+        }
+    }
+
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        v.range("max_iters", self.max_iters, 1, 10_000);
+        v.range("short_iters", self.short_iters, 1, 10_000);
+        v.positive_f("tol_pos_m", self.tol_pos_m, 0.01);
+        v.positive_f("tol_rot_rad", self.tol_rot_rad, 0.1);
+        v.positive_f("lambda0", self.lambda0, 1e6);
+        v.range(
+            "n_seeds",
+            self.n_seeds,
+            0,
+            hal::kinematics::ik::MAX_SEEDS as u32,
+        );
+        v.range("max_solutions", self.max_solutions, 1, 64);
+        v.positive_f("rot_weight_m_per_rad", self.rot_weight_m_per_rad, 100.0);
     }
 }

@@ -1,11 +1,120 @@
-//! Placeholder: plant benchmarks land with the plant-algorithms issue.
+//! `phenotool bench sea|segment`: time the plant pipeline on a cloud file or a synthetic plant;
+//! prints one JSON line with per-run times (ms) and their median/min/max.
+//!
+//! `sea` times SEA + occlusion check (incl. the d1 voxelisation and index); `segment` times the
+//! whole analysis (voxelisation, SEA + occlusion, segmentation), i.e. the 150 ms target.
+
+use anyhow::Context;
+use planner::io::read_cloud_file;
+use planner::plant::occlusion::occlusion_check;
+use planner::plant::pipeline::{analyze, AnalyzeConfig};
+use planner::plant::sea::SeaIndex;
+use planner::synth::{SynthPlant, SynthPlantParams};
+use planner::{Budget, Cloud};
+use std::path::PathBuf;
+use std::time::Instant;
+
 #[derive(clap::Args)]
-pub struct SeaArgs {}
-#[derive(clap::Args)]
-pub struct SegmentArgs {}
-pub fn sea(_: SeaArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench sea: not implemented yet")
+pub struct SeaArgs {
+    /// Cloud file (metres, z up); default: a seeded synthetic plant of --points points.
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    #[arg(long, default_value_t = 300_000)]
+    pub points: usize,
+    #[arg(long, default_value_t = 20)]
+    pub runs: usize,
+    /// Multiply the thesis lengths (see `phenotool analyze`).
+    #[arg(long, default_value_t = 1.0)]
+    pub length_scale: f64,
 }
-pub fn segment(_: SegmentArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench segment: not implemented yet")
+
+#[derive(clap::Args)]
+pub struct SegmentArgs {
+    #[command(flatten)]
+    pub common: SeaArgs,
+}
+
+fn load(a: &SeaArgs) -> anyhow::Result<(Cloud, String)> {
+    Ok(match &a.input {
+        Some(p) => (
+            read_cloud_file(p).with_context(|| format!("reading {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => {
+            let params = SynthPlantParams {
+                points: a.points,
+                ..Default::default()
+            };
+            (
+                SynthPlant::generate(&params, 1).cloud,
+                format!("synthetic:{}", a.points),
+            )
+        }
+    })
+}
+
+fn stats(name: &str, input: &str, n: usize, times: &mut [f64], extra: serde_json::Value) {
+    let raw = times.to_vec();
+    times.sort_by(f64::total_cmp);
+    let line = serde_json::json!({
+        "bench": name,
+        "input": input,
+        "points": n,
+        "runs": times.len(),
+        "median_ms": times[times.len() / 2],
+        "min_ms": times[0],
+        "max_ms": times[times.len() - 1],
+        "times_ms": raw,
+        "result": extra,
+    });
+    println!("{line}");
+}
+
+pub fn sea(a: SeaArgs) -> anyhow::Result<()> {
+    let (cloud, name) = load(&a)?;
+    let cfg = AnalyzeConfig {
+        length_scale: a.length_scale,
+        ..Default::default()
+    };
+    let (sea_cfg, occ_cfg, _) = cfg.effective();
+    let mut times = Vec::new();
+    let mut last = serde_json::Value::Null;
+    for _ in 0..a.runs.max(1) {
+        let t = Instant::now();
+        let index = SeaIndex::build(&cloud, &sea_cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let occ = occlusion_check(&index, &sea_cfg, &occ_cfg, Budget::UNLIMITED);
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        last = serde_json::json!({
+            "points_d1": index.d1.len(),
+            "eta_sp": occ.result.eta_sp(),
+            "score": occ.result.score(),
+            "d_adj_m": occ.result.d_adj_m(),
+            "regions": occ.result.regions.len(),
+        });
+    }
+    stats("sea", &name, cloud.len(), &mut times, last);
+    Ok(())
+}
+
+pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
+    let a = a.common;
+    let (cloud, name) = load(&a)?;
+    let cfg = AnalyzeConfig {
+        length_scale: a.length_scale,
+        ..Default::default()
+    };
+    let mut times = Vec::new();
+    let mut last = serde_json::Value::Null;
+    for _ in 0..a.runs.max(1) {
+        let t = Instant::now();
+        let rep = analyze(&cloud, &cfg);
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        last = serde_json::json!({
+            "nodes": rep.nodes,
+            "leaves": rep.leaves.len(),
+            "timings_ms": rep.timings_ms,
+        });
+    }
+    stats("segment", &name, cloud.len(), &mut times, last);
+    Ok(())
 }

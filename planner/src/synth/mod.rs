@@ -90,7 +90,7 @@ pub struct SynthNode {
 /// Ground truth of a generated plant.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct SynthTruth {
-    /// `max_z - min_z` of the generated cloud (Eq 6.20, [E31]).
+    /// `max_z - min_z` of the generated plant points (Eq 6.20, [E31]; clutter excluded).
     pub height_m: f64,
     pub nodes: Vec<SynthNode>,
     /// Number of leaf blades (= nodes).
@@ -234,7 +234,16 @@ impl SynthPlant {
             };
             push(&mut cloud, &mut rng, q, rgb, LABEL_OTHER, 0);
         }
-        let height_m = cloud.bounds().map_or(0.0, |(lo, hi)| (hi.z - lo.z) as f64);
+        // Height of the plant points only (clutter excluded).
+        let (zlo, zhi) = cloud
+            .points()
+            .iter()
+            .zip(cloud.labels().unwrap_or(&[]))
+            .filter(|(_, &l)| l != LABEL_OTHER)
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), (q, _)| {
+                (a.min(q.z), b.max(q.z))
+            });
+        let height_m = if zhi >= zlo { (zhi - zlo) as f64 } else { 0.0 };
         SynthPlant {
             cloud,
             truth: SynthTruth {

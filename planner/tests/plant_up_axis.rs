@@ -1,0 +1,52 @@
+//! `--up auto`: the up-axis heuristic on real scans (`shared/data`), in their own frame (z up) and
+//! with the axes permuted / flipped. Skips when the data is absent.
+
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use planner::io::read_cloud_file;
+use planner::plant::scale::{estimate_up_axis, up_rotation};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/");
+
+#[test]
+fn up_axis_is_recovered_on_real_scans() {
+    let files = [
+        "tomatopgt_tomato_seedling/BFS_05082025_annotated_ext.txt",
+        "tomatopgt_tomato_seedling/BFS_05152025_annotated_ext.txt",
+        "prbonn_4d_plant_registration/tomato_03-05.xyz",
+        "prbonn_4d_plant_registration/maize_03-13.ply",
+    ];
+    let mut total = 0;
+    let mut ok = 0;
+    for f in files {
+        let path = format!("{DATA}{f}");
+        let Ok(cloud) = read_cloud_file(&path) else {
+            println!("SKIP: {path} not readable");
+            continue;
+        };
+        // Put the true up (+z) on each signed axis in turn; the estimate must undo it.
+        for axis in 0..3 {
+            for negative in [false, true] {
+                let to_axis = up_rotation(axis, negative).inverse();
+                let mut c = cloud.clone();
+                c.transform(&Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_rotation_matrix(&to_axis),
+                ));
+                let est = estimate_up_axis(&c, 0.1)[0];
+                let got = up_rotation(est.axis, est.negative).inverse() * Vector3::z();
+                let want = to_axis * Vector3::z();
+                total += 1;
+                if (got - want).norm() < 1e-9 {
+                    ok += 1;
+                } else {
+                    println!("{f}: true up {want:?}, estimated {got:?}");
+                }
+            }
+        }
+    }
+    println!("up axis recovered in {ok}/{total} cases");
+    let _ = Rotation3::<f64>::identity();
+    if total > 0 {
+        assert!(ok as f64 >= 0.75 * total as f64, "{ok}/{total}");
+    }
+}

@@ -5,22 +5,22 @@
 //! under budgets; a camera thread ([`camera_thread`]) fills preallocated [`pool`] frames; a logger
 //! thread writes the [`flightlog`]. Threads meet only through the bounded lock-free [`queues`].
 
+pub mod calibrate;
+pub mod camera_thread;
 pub mod config;
 pub mod exec;
 pub mod flightlog;
+pub mod logger;
+pub mod mission;
+pub mod outputs;
+pub mod planner_thread;
 pub mod pool;
 pub mod queues;
 pub mod report;
-pub mod safety;
-pub mod watchdog;
-pub mod mission;
-pub mod telemetry;
-pub mod camera_thread;
-pub mod planner_thread;
 pub mod rig;
 pub mod rt_loop;
-pub mod logger;
 pub mod run;
+pub mod safety;
 pub mod setup;
-pub mod calibrate;
-pub mod outputs;
+pub mod telemetry;
+pub mod watchdog;

@@ -56,12 +56,19 @@ pub fn read_log(bytes: &[u8]) -> Vec<LogRecord> {
     let mut i = 0usize;
     while i + 4 <= bytes.len() {
         let n = u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]) as usize;
-        let Some(end) = i.checked_add(4 + n + 4) else { break };
+        let Some(end) = i.checked_add(4 + n + 4) else {
+            break;
+        };
         if end > bytes.len() {
             break;
         }
         let body = &bytes[i + 4..i + 4 + n];
-        let crc = u32::from_le_bytes([bytes[end - 4], bytes[end - 3], bytes[end - 2], bytes[end - 1]]);
+        let crc = u32::from_le_bytes([
+            bytes[end - 4],
+            bytes[end - 3],
+            bytes[end - 2],
+            bytes[end - 1],
+        ]);
         if crc32fast::hash(body) != crc {
             break;
         }
@@ -75,7 +82,10 @@ pub fn read_log(bytes: &[u8]) -> Vec<LogRecord> {
 }
 
 /// A console line for a telemetry record, if it deserves one.
-pub fn console_line(t: &Telemetry, last_group: &mut Option<crate::mission::phase::PhaseGroup>) -> Option<String> {
+pub fn console_line(
+    t: &Telemetry,
+    last_group: &mut Option<crate::mission::phase::PhaseGroup>,
+) -> Option<String> {
     let Telemetry::Phase {
         t,
         plant,
@@ -113,33 +123,35 @@ pub fn spawn_logger(
     mut on_line: Box<dyn FnMut(&str) + Send>,
 ) -> std::io::Result<JoinHandle<LoggerStats>> {
     let file = std::fs::File::create(&path)?;
-    std::thread::Builder::new().name("logger".into()).spawn(move || {
-        let mut w = BufWriter::new(file);
-        let mut st = LoggerStats::default();
-        write_frame(&mut w, &LogRecord::Config(config_toml), &mut st);
-        let mut last_group = None;
-        loop {
-            let mut any = false;
-            while let Some(t) = queue.pop() {
-                any = true;
-                if let Some(line) = console_line(&t, &mut last_group) {
-                    on_line(&line);
+    std::thread::Builder::new()
+        .name("logger".into())
+        .spawn(move || {
+            let mut w = BufWriter::new(file);
+            let mut st = LoggerStats::default();
+            write_frame(&mut w, &LogRecord::Config(config_toml), &mut st);
+            let mut last_group = None;
+            loop {
+                let mut any = false;
+                while let Some(t) = queue.pop() {
+                    any = true;
+                    if let Some(line) = console_line(&t, &mut last_group) {
+                        on_line(&line);
+                    }
+                    write_frame(&mut w, &LogRecord::Telemetry(t), &mut st);
                 }
-                write_frame(&mut w, &LogRecord::Telemetry(t), &mut st);
-            }
-            if !any {
-                if links.shutdown.load(Ordering::Acquire) && queue.is_empty() {
-                    break;
+                if !any {
+                    if links.shutdown.load(Ordering::Acquire) && queue.is_empty() {
+                        break;
+                    }
+                    let _ = w.flush();
+                    std::thread::sleep(Duration::from_millis(1));
                 }
-                let _ = w.flush();
-                std::thread::sleep(Duration::from_millis(1));
             }
-        }
-        if w.flush().is_err() {
-            st.write_errors += 1;
-        }
-        st
-    })
+            if w.flush().is_err() {
+                st.write_errors += 1;
+            }
+            st
+        })
 }
 
 #[cfg(test)]

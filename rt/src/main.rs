@@ -8,7 +8,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "phenobot", version, about = "Robotic visual-feedback phenotyping controller")]
+#[command(
+    name = "phenobot",
+    version,
+    about = "Robotic visual-feedback phenotyping controller"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -52,7 +56,10 @@ fn default_config_path() -> PathBuf {
     if local.exists() {
         return local;
     }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml"))
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/default.toml"
+    ))
 }
 
 fn main() -> ExitCode {
@@ -148,7 +155,11 @@ fn cmd_run(
         if tty {
             let w = 30usize;
             let f = (done as usize * w) / (total.max(1) as usize);
-            print!("[{}{}] {done}/{total} plants", "#".repeat(f.min(w)), "-".repeat(w - f.min(w)));
+            print!(
+                "[{}{}] {done}/{total} plants",
+                "#".repeat(f.min(w)),
+                "-".repeat(w - f.min(w))
+            );
             let _ = std::io::Write::flush(&mut std::io::stdout());
         }
     });

@@ -230,6 +230,8 @@ pub fn log_summary(recs: &[LogRecord]) -> String {
     let mut heights = 0;
     let mut jobs = 0;
     let mut config = false;
+    let mut markers = 0;
+    let mut first_markers = String::new();
     for r in recs {
         match r {
             LogRecord::Config(_) => config = true,
@@ -241,11 +243,32 @@ pub fn log_summary(recs: &[LogRecord]) -> String {
             }
             LogRecord::Telemetry(Telemetry::Height { .. }) => heights += 1,
             LogRecord::Telemetry(Telemetry::Job { .. }) => jobs += 1,
+            LogRecord::Telemetry(Telemetry::Joint { t, q_rad, .. })
+                if (t.as_secs_f64() - 5.0).abs() < 0.01 =>
+            {
+                first_markers.push_str(&format!(
+                    "\n  joints at {:.2} s: {:?}",
+                    t.as_secs_f64(),
+                    q_rad.map(f64::to_degrees)
+                ));
+            }
+            LogRecord::Telemetry(Telemetry::Marker { t, id, t_b_m, .. }) => {
+                markers += 1;
+                if markers <= 12 {
+                    first_markers.push_str(&format!(
+                        "\n  marker {id} at {:.2} s: T_B_M xyz = [{:.3}, {:.3}, {:.3}]",
+                        t.as_secs_f64(),
+                        t_b_m[0],
+                        t_b_m[1],
+                        t_b_m[2]
+                    ));
+                }
+            }
             _ => {}
         }
     }
     format!(
-        "{} records (config first: {config}) | {n_phase} phase events | {} plants | {heights} height records | {jobs} planner jobs",
+        "{} records (config first: {config}) | {n_phase} phase events | {} plants | {heights} height records | {jobs} planner jobs | {markers} marker detections{first_markers}",
         recs.len(),
         plants.len()
     )

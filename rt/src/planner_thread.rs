@@ -19,8 +19,8 @@ use hal::Joints;
 use nalgebra::{Isometry3, Point3};
 use planner::plant::{
     analyze, cylinder_viewpoints, head_on_viewpoints, occlusion_check, plant_filter_into,
-    rank_viewpoints, AnalyzeConfig, CylinderConfig, HeadOnConfig, HeadOnViewpoint,
-    HeightTracker, OptimizerConfig, PlantFilterConfig, SeaIndex, Stage1Config, Stage1Decision,
+    rank_viewpoints, AnalyzeConfig, CylinderConfig, HeadOnConfig, HeadOnViewpoint, HeightTracker,
+    OptimizerConfig, PlantFilterConfig, SeaIndex, Stage1Config, Stage1Decision,
 };
 use planner::{Budget, Channels, Cloud, Status};
 use record::{OcclusionRound, PlantRecord, ViewRecord};
@@ -306,16 +306,19 @@ impl PlannerWorker {
         let mut regions: Vec<(f64, f64)> = rep.relevant.iter().map(|r| (r.lo_m, r.hi_m)).collect();
         if !rep.accepted && self.s.no_stem_one_region && regions.is_empty() {
             // §3.15 (not in the thesis): one region from the top of the best stem to the plant top.
-            let top = ws.stem.iter().map(|p| p.z as f64).fold(f64::NEG_INFINITY, f64::max);
+            let top = ws
+                .stem
+                .iter()
+                .map(|p| p.z as f64)
+                .fold(f64::NEG_INFINITY, f64::max);
             let h_plant = index.z_base_m + index.h_plant_m;
             if top.is_finite() && h_plant - top > occ_cfg.relevance.l_min_m {
                 regions.push((top, h_plant));
             }
         }
-        let same = ws
-            .rounds
-            .last()
-            .is_some_and(|r| r.relevant_m == regions.iter().map(|r| [r.0, r.1]).collect::<Vec<_>>());
+        let same = ws.rounds.last().is_some_and(|r| {
+            r.relevant_m == regions.iter().map(|r| [r.0, r.1]).collect::<Vec<_>>()
+        });
         ws.rounds.push(OcclusionRound {
             round,
             accepted: rep.accepted,

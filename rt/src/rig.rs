@@ -6,7 +6,9 @@
 
 use crate::camera_thread::FrameSource;
 use crate::mission::params::{RegistryEntry, MAX_MARKERS};
-use hal::sim::{CameraMount, SimArm, SimDepthCamera, SimMarkerDetector, SimShared, SimUgv, SimWorld};
+use hal::sim::{
+    CameraMount, SimArm, SimDepthCamera, SimMarkerDetector, SimShared, SimUgv, SimWorld,
+};
 use hal::traits::DeviceError;
 use hal::{Arm, DepthCamera, FrameMeta, MarkerDetector, Ugv};
 use nalgebra::Isometry3;

@@ -75,10 +75,7 @@ fn skip_policy(cfg: &Config) -> SkipPolicy {
 }
 
 /// Runs one mission; `on_line` gets the console lines (phase changes) from the logger thread.
-pub fn run(
-    req: RunRequest,
-    on_line: Box<dyn FnMut(&str) + Send>,
-) -> Result<RunResult, RunError> {
+pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunResult, RunError> {
     let cfg = req.cfg;
     let t_wall = Instant::now();
     std::fs::create_dir_all(&req.out_dir)?;
@@ -195,8 +192,7 @@ pub fn run(
             let mission_s = clock.now().as_secs_f64();
             (ex.stats, counters, setup_report, mission_s)
         })?;
-    let (stats, counters, rt_setup, mission_s) =
-        rt.join().map_err(|_| RunError::Thread("rt"))?;
+    let (stats, counters, rt_setup, mission_s) = rt.join().map_err(|_| RunError::Thread("rt"))?;
     if !virtual_clock {
         let _ = telemetry.push(Telemetry::Ticks {
             t: std::time::Duration::from_secs_f64(mission_s),

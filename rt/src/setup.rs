@@ -70,8 +70,10 @@ pub fn mission_params(
         ugv_cruise_mps: m.ugv_cruise_mps,
         ugv_stopped_mps: 0.01,
         row_length_m: m.row_length_m,
+        stop_x_offset_m: 0.35,
         max_plants: m.max_plants,
-        max_duration: (m.max_duration_s > 0).then(|| Duration::from_secs(u64::from(m.max_duration_s))),
+        max_duration: (m.max_duration_s > 0)
+            .then(|| Duration::from_secs(u64::from(m.max_duration_s))),
         after_plant_failure: match m.on_plant_failure {
             config::PlantFailurePolicy::NextPlant => AfterFailure::NextPlant,
             config::PlantFailurePolicy::EndMission => AfterFailure::EndMission,

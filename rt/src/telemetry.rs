@@ -5,7 +5,9 @@
 //! pushes into a bounded queue (a full queue is counted as dropped records).
 
 use crate::mission::phase::Phase;
-use crate::queues::{CaptureFailure, JobKind, JobStatus, PlantIdx, PlantStatus, Stage, MAX_REGIONS};
+use crate::queues::{
+    CaptureFailure, JobKind, JobStatus, PlantIdx, PlantStatus, Stage, MAX_REGIONS,
+};
 use crate::safety::Violation;
 use crate::watchdog::WatchdogTrip;
 use hal::Joints;
@@ -32,15 +34,30 @@ pub enum Note {
     ArmFault,
     UgvFault,
     MotionTimeout,
-    IkInfeasible { view: u16 },
-    EnvelopeSkip { view: u16 },
-    MarkerStd { std_m: [f64; 3], accepted: bool },
+    IkInfeasible {
+        view: u16,
+    },
+    EnvelopeSkip {
+        view: u16,
+    },
+    MarkerStd {
+        std_m: [f64; 3],
+        accepted: bool,
+    },
     AveragingTimeout,
     QueueFull,
     MissionTimeLimit,
-    EndOfRow { odom_m: f64 },
-    Stage1Stop { empty: bool },
-    Stage2End { success: bool, no_progress: bool, rounds: u8 },
+    EndOfRow {
+        odom_m: f64,
+    },
+    Stage1Stop {
+        empty: bool,
+    },
+    Stage2End {
+        success: bool,
+        no_progress: bool,
+        rounds: u8,
+    },
 }
 
 /// One telemetry record.

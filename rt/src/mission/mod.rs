@@ -109,6 +109,8 @@ pub struct Mission {
     move_timeout: Duration,
     move_done_at: Option<Duration>,
     odom_start: Option<f64>,
+    /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
+    stop_at_odom: Option<f64>,
     ugv_enabled: bool,
     // detection
     next_detect: Duration,
@@ -174,6 +176,7 @@ impl Mission {
             move_timeout: Duration::ZERO,
             move_done_at: None,
             odom_start: None,
+            stop_at_odom: None,
             ugv_enabled: false,
             next_detect: Duration::ZERO,
             detections: heapless::Vec::new(),
@@ -431,9 +434,10 @@ impl Mission {
     }
 
     fn registered_unprocessed(&self) -> Option<MarkerDetection> {
-        self.detections.iter().copied().find(|d| {
-            self.p.registry_entry(d.id).is_some() && !self.processed.contains(&d.id)
-        })
+        self.detections
+            .iter()
+            .copied()
+            .find(|d| self.p.registry_entry(d.id).is_some() && !self.processed.contains(&d.id))
     }
 
     fn summary(&self, now: Duration, status: PlantStatus) -> Option<PlantSummary> {
@@ -817,6 +821,21 @@ impl Mission {
                 if let Some(r) = self.take_result(now) {
                     self.log_job(now, io, &r);
                     match r.payload {
+                        Payload::Ik { q: Some(q) }
+                            if self
+                                .env
+                                .check_arm_move(&self.q_now(), &q, self.p.move_speed_frac)
+                                .is_err() =>
+                        {
+                            // A planned pose outside the envelope is a planning failure of this
+                            // plant (skip it), not a command violation.
+                            self.fail_plant(
+                                now,
+                                io,
+                                PlantStatus::IkFailure,
+                                Note::EnvelopeSkip { view: 0 },
+                            )
+                        }
                         Payload::Ik { q: Some(q) } => {
                             if self.command_move(now, io, q, self.p.move_speed_frac) {
                                 self.enter(now, io, Phase::ToCloserView, Note::None);
@@ -909,7 +928,9 @@ impl Mission {
                 if let Some(r) = self.take_result(now) {
                     self.log_job(now, io, &r);
                 }
-                if self.ugv.is_none_or(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps)
+                if self
+                    .ugv
+                    .is_none_or(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps)
                     && self.await_job.is_none()
                 {
                     let odom_m = self.odom_m() - self.odom_start.unwrap_or(0.0);
@@ -962,12 +983,29 @@ impl Mission {
         let travelled = self.odom_m() - self.odom_start.unwrap_or(0.0);
         if travelled >= self.p.row_length_m {
             let _ = io.ugv.command(UgvCommand::Stop);
-            self.enter(now, io, Phase::EndOfRow, Note::EndOfRow { odom_m: travelled });
+            self.enter(
+                now,
+                io,
+                Phase::EndOfRow,
+                Note::EndOfRow { odom_m: travelled },
+            );
+            return;
+        }
+        if let Some(stop) = self.stop_at_odom {
+            if self.odom_m() >= stop {
+                self.stop_at_odom = None;
+                let _ = io.ugv.command(UgvCommand::Stop);
+                self.enter(now, io, Phase::StopUgv, Note::None);
+            }
             return;
         }
         if self.poll_detector(now, io) {
             if let Some(d) = self.registered_unprocessed() {
-                let _ = io.ugv.command(UgvCommand::Stop);
+                // §2 step 2: stop with the marker abeam of the arm base. The detection gives the
+                // marker's x in {B} (driving direction); dead-reckon the rest on odometry.
+                let t_b_m = self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m;
+                let ahead = (t_b_m.translation.x - self.p.stop_x_offset_m).max(0.0);
+                self.stop_at_odom = Some(self.odom_m() + ahead);
                 let entry = *self.p.registry_entry(d.id).expect("checked registered");
                 self.cur = Some(CurPlant {
                     idx: self.next_plant_idx,
@@ -986,14 +1024,36 @@ impl Mission {
                 });
                 self.next_plant_idx += 1;
                 self.target_marker = Some(d.id);
-                self.enter(now, io, Phase::StopUgv, Note::None);
+                self.emit(
+                    io,
+                    Telemetry::Marker {
+                        t: d.stamp,
+                        id: d.id,
+                        t_c_m: pose7(&d.t_c_m),
+                        t_b_m: pose7(&t_b_m),
+                    },
+                );
             }
         }
     }
 
     fn on_sweep(&mut self, now: Duration, io: &mut Io) {
         if self.poll_detector(now, io) {
-            if let Some(d) = self.registered_unprocessed() {
+            // The marker the UGV stopped for (neighbours ahead are seen first on the way).
+            let target = self.target_marker;
+            let found = self
+                .detections
+                .iter()
+                .copied()
+                .find(|d| Some(d.id) == target)
+                .or_else(|| {
+                    if target.is_none() {
+                        self.registered_unprocessed()
+                    } else {
+                        None
+                    }
+                });
+            if let Some(d) = found {
                 let _ = io.arm.command(ArmCommand::StopAndClear);
                 self.tmf = Some((d.stamp, d.t_c_m));
                 if let Some(c) = &mut self.cur {
@@ -1020,10 +1080,8 @@ impl Mission {
         // Eq 6.2 – 6.4.
         let t_b_m = self.camera_pose(&self.q_at(stamp)) * t_c_m;
         let rot = rx(-std::f64::consts::FRAC_PI_2) * rx(self.p.closer_view_pitch_rad);
-        let t_mp_cmv = Isometry3::from_parts(
-            Translation3::new(0.0, -self.p.r_cmv_m, self.p.h_cmv_m),
-            rot,
-        );
+        let t_mp_cmv =
+            Isometry3::from_parts(Translation3::new(0.0, -self.p.r_cmv_m, self.p.h_cmv_m), rot);
         let t_b_cmv = t_b_m * c.entry.t_m_mprime * t_mp_cmv;
         let seed = self.q_now();
         self.emit(
@@ -1035,7 +1093,14 @@ impl Mission {
                 t_b_m: pose7(&t_b_m),
             },
         );
-        if self.submit(now, io, Job::IkCamera { t_b_c: t_b_cmv, seed }) {
+        if self.submit(
+            now,
+            io,
+            Job::IkCamera {
+                t_b_c: t_b_cmv,
+                seed,
+            },
+        ) {
             self.enter(now, io, Phase::PlanCloserView, Note::None);
         }
     }
@@ -1312,7 +1377,14 @@ impl Mission {
     fn start_occlusion(&mut self, now: Duration, io: &mut Io) {
         let Some(c) = self.cur else { return };
         let round = self.round;
-        self.submit(now, io, Job::OcclusionCheck { plant: c.idx, round });
+        self.submit(
+            now,
+            io,
+            Job::OcclusionCheck {
+                plant: c.idx,
+                round,
+            },
+        );
         self.enter(now, io, Phase::Occlusion, Note::None);
     }
 

@@ -63,6 +63,8 @@ pub struct MissionParams {
     /// |v| below which the UGV counts as stopped.
     pub ugv_stopped_mps: f64,
     pub row_length_m: f64,
+    /// The UGV stops when the detected marker is this far ahead of the base along x of `{B}`.
+    pub stop_x_offset_m: f64,
     /// 0 = whole row.
     pub max_plants: u32,
     pub max_duration: Option<Duration>,

@@ -1,21 +1,330 @@
-//! Placeholder: the geometric-core benchmarks land with the planner-core issue.
-#[derive(clap::Args)]
-pub struct IcpArgs {}
-#[derive(clap::Args)]
-pub struct VoxelArgs {}
-#[derive(clap::Args)]
-pub struct EceArgs {}
-#[derive(clap::Args)]
-pub struct KnnArgs {}
-pub fn icp(_: IcpArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench icp: not implemented yet")
+//! `phenotool bench icp|voxel|ece|knn`: times one planner-core operation (issue 2 §3) and prints
+//! one JSON line with `median_ms`, `min_ms`, `threads` and the result. File reading (or the
+//! synthetic generation) is excluded from the timing; ICP timing includes the target's tree
+//! build, k-NN reports build and query times separately.
+//!
+//! Inputs are PLY, PCD or XYZ files (non-finite points dropped), or `--synthetic N`: the issue's
+//! plant-like cloud (1.5 m stem, petioles, 20 leaves, `--noise-m`, default 1 mm) made with
+//! `planner::synth`, and for ICP / k-NN queries its copy moved by 2 deg / 1 cm.
+
+use anyhow::{bail, Context};
+use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use planner::registration::{icp as run_icp, IcpParams, IcpTarget};
+use planner::spatial::{euclidean_clusters_budgeted, voxel_downsample, EceParams, KdIndex};
+use planner::synth::{SynthPlant, SynthPlantParams};
+use planner::{Budget, Cloud};
+use serde_json::json;
+use std::time::Instant;
+
+/// Input selection shared by the commands.
+#[derive(clap::Args, Clone, Debug)]
+pub struct Input {
+    /// Cloud file (PLY, PCD, XYZ/TXT).
+    #[arg(long)]
+    pub input: Option<String>,
+    /// Instead of a file: the synthetic benchmark plant with this many points.
+    #[arg(long)]
+    pub synthetic: Option<usize>,
+    /// Noise (sigma, m) of the synthetic plant.
+    #[arg(long, default_value_t = 0.001)]
+    pub noise_m: f64,
+    /// Seed of the synthetic plant.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
-pub fn voxel(_: VoxelArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench voxel: not implemented yet")
+
+#[derive(clap::Args)]
+pub struct IcpArgs {
+    /// Source cloud (moved onto the target).
+    #[arg(long)]
+    pub source: Option<String>,
+    /// Target cloud.
+    #[arg(long)]
+    pub target: Option<String>,
+    /// Synthetic target with this many points; source = an independent sample moved 2 deg / 1 cm.
+    #[arg(long)]
+    pub synthetic: Option<usize>,
+    #[arg(long, default_value_t = 0.001)]
+    pub noise_m: f64,
+    #[arg(long, default_value_t = 0.02)]
+    pub max_corr_m: f64,
+    #[arg(long, default_value_t = 30)]
+    pub iters: usize,
+    /// Convergence: stop when the RMSE changes by less than this (0 = run all iterations).
+    #[arg(long, default_value_t = 1e-6)]
+    pub eps_m: f64,
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
-pub fn ece(_: EceArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench ece: not implemented yet")
+
+#[derive(clap::Args)]
+pub struct VoxelArgs {
+    #[command(flatten)]
+    pub input: Input,
+    #[arg(long, default_value_t = 0.005)]
+    pub leaf_m: f32,
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
 }
-pub fn knn(_: KnnArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench knn: not implemented yet")
+
+#[derive(clap::Args)]
+pub struct EceArgs {
+    #[command(flatten)]
+    pub input: Input,
+    #[arg(long, default_value_t = 0.01)]
+    pub tol_m: f32,
+    #[arg(long, default_value_t = 50)]
+    pub min_size: usize,
+    #[arg(long)]
+    pub max_size: Option<usize>,
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+}
+
+#[derive(clap::Args)]
+pub struct KnnArgs {
+    #[command(flatten)]
+    pub input: Input,
+    /// Query cloud (default: `--queries` points strided from the input, moved 2 deg / 1 cm).
+    #[arg(long)]
+    pub query_file: Option<String>,
+    #[arg(long, default_value_t = 100_000)]
+    pub queries: usize,
+    #[arg(long, default_value_t = 1)]
+    pub k: usize,
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+    /// Worker threads for the queries (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}
+
+fn threads(requested: usize) -> usize {
+    if requested > 0 {
+        requested
+    } else {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
+}
+
+/// The issue-2 benchmark plant.
+pub fn bench_plant(points: usize, noise_m: f64, seed: u64) -> Cloud {
+    let params = SynthPlantParams {
+        height_m: 1.5,
+        stem_radius_m: 0.006,
+        n_nodes: 20,
+        first_node_z_m: 0.2,
+        last_node_z_m: 1.4,
+        petiole_length_m: 0.12,
+        petiole_radius_m: 0.003,
+        leaf_radius_m: 0.07,
+        points,
+        noise_m,
+        color: false,
+        ..SynthPlantParams::default()
+    };
+    SynthPlant::generate(&params, seed).cloud
+}
+
+/// The issue's "2 deg / 1 cm" motion (tilted axis, oblique direction).
+pub fn bench_motion() -> Isometry3<f64> {
+    let axis = Unit::new_normalize(Vector3::new(0.3, -0.5, 0.81));
+    let dir = Vector3::new(0.6, 0.7, -0.39).normalize();
+    Isometry3::from_parts(
+        Translation3::from(dir * 0.01),
+        UnitQuaternion::from_axis_angle(&axis, 2f64.to_radians()),
+    )
+}
+
+fn load(path: &str) -> anyhow::Result<Cloud> {
+    planner::io::read_cloud_file(path).with_context(|| format!("reading {path}"))
+}
+
+fn load_input(i: &Input) -> anyhow::Result<(Cloud, String)> {
+    match (&i.input, i.synthetic) {
+        (Some(p), None) => Ok((load(p)?, p.clone())),
+        (None, Some(n)) => Ok((
+            bench_plant(n, i.noise_m, i.seed),
+            format!("synthetic:{n}:noise={}", i.noise_m),
+        )),
+        _ => bail!("give exactly one of --input FILE or --synthetic N"),
+    }
+}
+
+/// Runs `f` `repeat` times; returns (median_ms, min_ms, last result).
+fn time<T>(repeat: usize, mut f: impl FnMut() -> T) -> (f64, f64, T) {
+    let mut ms = Vec::new();
+    let mut last = None;
+    for _ in 0..repeat.max(1) {
+        let t0 = Instant::now();
+        let r = f();
+        ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        last = Some(r);
+    }
+    ms.sort_by(f64::total_cmp);
+    let median = if ms.len() % 2 == 1 {
+        ms[ms.len() / 2]
+    } else {
+        0.5 * (ms[ms.len() / 2 - 1] + ms[ms.len() / 2])
+    };
+    (median, ms[0], last.expect("at least one run"))
+}
+
+pub fn icp(a: IcpArgs) -> anyhow::Result<()> {
+    let (source, target, input) = match (&a.source, &a.target, a.synthetic) {
+        (Some(s), Some(t), None) => (load(s)?, load(t)?, format!("{s} -> {t}")),
+        (None, None, Some(n)) => {
+            let target = bench_plant(n, a.noise_m, 1);
+            let mut source = bench_plant(n, a.noise_m, 2);
+            source.transform(&bench_motion().inverse());
+            (source, target, format!("synthetic:{n}:noise={}", a.noise_m))
+        }
+        _ => bail!("give --source and --target, or --synthetic N"),
+    };
+    let params = IcpParams {
+        max_corr_m: a.max_corr_m,
+        max_iters: a.iters,
+        eps_rmse_m: a.eps_m,
+        threads: a.threads,
+    };
+    let (median, min, out) = time(a.repeat, || {
+        let tgt = IcpTarget::new(target.points());
+        run_icp(
+            source.points(),
+            &tgt,
+            &Isometry3::identity(),
+            &params,
+            Budget::UNLIMITED,
+        )
+    });
+    let r = out.result;
+    let m = r.transform.to_homogeneous();
+    let row_major: Vec<f64> = (0..4)
+        .flat_map(|i| (0..4).map(move |j| (i, j)))
+        .map(|(i, j)| m[(i, j)])
+        .collect();
+    let mut line = json!({
+        "op": "icp", "input": input, "source_points": source.len(), "target_points": target.len(),
+        "median_ms": median, "min_ms": min, "repeat": a.repeat, "threads": threads(a.threads),
+        "max_corr_m": a.max_corr_m, "max_iters": a.iters, "eps_m": a.eps_m,
+        "status": format!("{:?}", out.status),
+        "transform": row_major, "rmse_m": r.rmse_m, "fitness": r.fitness,
+        "iterations": r.iterations, "correspondences": r.correspondences, "searches": r.searches,
+    });
+    if a.synthetic.is_some() {
+        let err = bench_motion().inverse() * r.transform;
+        line["truth_error_deg"] = json!(err.rotation.angle().to_degrees());
+        line["truth_error_m"] = json!(err.translation.vector.norm());
+    }
+    println!("{line}");
+    Ok(())
+}
+
+pub fn voxel(a: VoxelArgs) -> anyhow::Result<()> {
+    let (cloud, input) = load_input(&a.input)?;
+    if !(a.leaf_m > 0.0) {
+        bail!("--leaf-m must be positive");
+    }
+    let (median, min, out) = time(a.repeat, || voxel_downsample(&cloud, a.leaf_m));
+    println!(
+        "{}",
+        json!({
+            "op": "voxel", "input": input, "points_in": cloud.len(), "leaf_m": a.leaf_m,
+            "median_ms": median, "min_ms": min, "repeat": a.repeat, "threads": 1,
+            "points_out": out.len(),
+        })
+    );
+    Ok(())
+}
+
+pub fn ece(a: EceArgs) -> anyhow::Result<()> {
+    let (cloud, input) = load_input(&a.input)?;
+    let params = EceParams {
+        tolerance_m: a.tol_m,
+        min_size: a.min_size,
+        max_size: a.max_size.unwrap_or(usize::MAX),
+    };
+    let (median, min, out) = time(a.repeat, || {
+        euclidean_clusters_budgeted(&cloud, &params, Budget::UNLIMITED)
+    });
+    let sizes: Vec<usize> = out.result.iter().map(Vec::len).collect();
+    println!(
+        "{}",
+        json!({
+            "op": "ece", "input": input, "points_in": cloud.len(), "tol_m": a.tol_m,
+            "min_size": a.min_size, "median_ms": median, "min_ms": min, "repeat": a.repeat,
+            "threads": 1, "status": format!("{:?}", out.status),
+            "clusters": sizes.len(), "sizes": sizes,
+        })
+    );
+    Ok(())
+}
+
+pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
+    let (cloud, input) = load_input(&a.input)?;
+    if cloud.is_empty() {
+        bail!("empty input cloud");
+    }
+    let queries: Vec<Point3<f32>> = match &a.query_file {
+        Some(p) => load(p)?.points().to_vec(),
+        None => {
+            let mut q = Cloud::from_points(
+                (0..a.queries)
+                    .map(|i| {
+                        cloud.points()
+                            [(i as u64 * cloud.len() as u64 / a.queries.max(1) as u64) as usize]
+                    })
+                    .collect(),
+            );
+            q.transform(&bench_motion());
+            q.points().to_vec()
+        }
+    };
+    let n_threads = threads(a.threads);
+    let (build_median, build_min, index) = time(a.repeat, || KdIndex::build(cloud.points()));
+    let chunk = 4096;
+    let (median, min, sum) = time(a.repeat, || {
+        let chunks: Vec<&[Point3<f32>]> = queries.chunks(chunk).collect();
+        let mut partial = vec![0.0f64; chunks.len()];
+        std::thread::scope(|s| {
+            let mut slots: Vec<Vec<(&mut f64, &[Point3<f32>])>> =
+                (0..n_threads).map(|_| Vec::new()).collect();
+            for (k, (p, c)) in partial.iter_mut().zip(&chunks).enumerate() {
+                slots[k % n_threads].push((p, c));
+            }
+            for job in slots {
+                let index = &index;
+                s.spawn(move || {
+                    let mut out = Vec::with_capacity(a.k);
+                    for (p, c) in job {
+                        let mut acc = 0.0f64;
+                        for q in c {
+                            if a.k == 1 {
+                                acc += index.nearest(q).map_or(0.0, |x| x.1 as f64);
+                            } else {
+                                out.clear();
+                                index.knn(q, a.k, &mut out);
+                                acc += out.iter().map(|x| x.1 as f64).sum::<f64>();
+                            }
+                        }
+                        *p = acc;
+                    }
+                });
+            }
+        });
+        partial.iter().sum::<f64>()
+    });
+    println!(
+        "{}",
+        json!({
+            "op": "knn", "input": input, "points": cloud.len(), "queries": queries.len(), "k": a.k,
+            "build_median_ms": build_median, "build_min_ms": build_min,
+            "median_ms": median, "min_ms": min, "repeat": a.repeat, "threads": n_threads,
+            "sum_dist": sum,
+        })
+    );
+    Ok(())
 }

@@ -1,1 +1,7 @@
-//! (filled by its issue)
+//! Rigid registration (ALGORITHMS.md §3.4, §3.7): point-to-point ICP and scan-to-model merging.
+
+pub mod icp;
+pub mod merge;
+
+pub use icp::{icp, IcpParams, IcpResult, IcpTarget};
+pub use merge::{merge_scan, MergeParams, MergeReport};

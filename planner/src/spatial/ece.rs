@@ -1,10 +1,26 @@
-//! Euclidean cluster extraction, PCL semantics (ALGORITHMS.md §3.3, erratum E12):
-//! connected components of the graph "distance <= tol", keeping components with
-//! `min_size <= size <= max_size`. Clusters are sorted by size (descending), ties by their
-//! smallest index; indices inside a cluster ascend.
+//! Euclidean cluster extraction, PCL semantics (ALGORITHMS.md §3.3, erratum E12): connected
+//! components of the graph "distance <= tol", keeping components with
+//! `min_size <= size <= max_size`.
+//!
+//! **Output order** (stable API): clusters sorted by size (descending), ties by their smallest
+//! point index (ascending); indices inside a cluster ascend. Non-finite points never cluster.
+//!
+//! **Tie semantics**: two points are neighbours iff [`within_tolerance`] holds, i.e. the `f32`
+//! squared distance `dx*dx + dy*dy + dz*dz` (in that order, no fused multiply-add) is `<=` the
+//! `f32` `tol*tol` — the boundary is *inclusive*. The fast path and the brute-force reference use
+//! this one predicate, so their clusters are identical, ties included.
+//!
+//! Fast path (instead of one radius query per point): hash the points into cubic cells of edge
+//! `tol * (1 + 1e-5)` (a hair larger than `tol` so that every neighbour pair lies in the same or
+//! an adjacent cell despite rounding), then union-find over pairs in each cell and its 13
+//! "forward" neighbour cells. Work quanta for the budgeted variant: one per point whose cell
+//! neighbourhood has been processed.
 
+use super::grid::PackedGrid;
 use super::kd::KdIndex;
 use crate::cloud::Cloud;
+use crate::outcome::{Budget, Outcome};
+use nalgebra::Point3;
 
 /// Parameters of [`euclidean_clusters`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -24,49 +40,248 @@ impl EceParams {
     }
 }
 
-/// Clusters of point indices (see module doc for order). Non-finite points never cluster.
-pub fn euclidean_clusters(cloud: &Cloud, params: &EceParams) -> Vec<Vec<usize>> {
-    let pts = cloud.points();
-    let finite: Vec<usize> = (0..pts.len())
-        .filter(|&i| pts[i].x.is_finite() && pts[i].y.is_finite() && pts[i].z.is_finite())
-        .collect();
-    let sub: Vec<_> = finite.iter().map(|&i| pts[i]).collect();
-    let index = KdIndex::build(&sub);
-    let mut processed = vec![false; sub.len()];
-    let mut clusters = Vec::new();
-    let mut nbrs = Vec::new();
-    for seed in 0..sub.len() {
-        if processed[seed] {
-            continue;
-        }
-        processed[seed] = true;
-        let mut queue = vec![seed];
-        let mut k = 0;
-        while k < queue.len() {
-            nbrs.clear();
-            index.within(&sub[queue[k]], params.tolerance_m, &mut nbrs);
-            for &j in &nbrs {
-                if !processed[j] {
-                    processed[j] = true;
-                    queue.push(j);
-                }
-            }
-            k += 1;
-        }
-        if queue.len() >= params.min_size && queue.len() <= params.max_size {
-            let mut c: Vec<usize> = queue.into_iter().map(|j| finite[j]).collect();
-            c.sort_unstable();
-            clusters.push(c);
+/// The neighbour predicate of ECE (see module doc): inclusive, in `f32`.
+#[inline]
+pub fn within_tolerance(a: &Point3<f32>, b: &Point3<f32>, tol_m: f32) -> bool {
+    let dx = a.x - b.x;
+    let dy = a.y - b.y;
+    let dz = a.z - b.z;
+    dx * dx + dy * dy + dz * dz <= tol_m * tol_m
+}
+
+/// Union-find with path halving and union by index (smaller root wins: deterministic).
+struct Dsu {
+    parent: Vec<u32>,
+}
+
+impl Dsu {
+    fn new(n: usize) -> Self {
+        Dsu {
+            parent: (0..n as u32).collect(),
         }
     }
-    clusters.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));
+    #[inline]
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.parent[x as usize] != x {
+            let gp = self.parent[self.parent[x as usize] as usize];
+            self.parent[x as usize] = gp;
+            x = gp;
+        }
+        x
+    }
+    #[inline]
+    fn union_roots(&mut self, a: u32, b: u32) {
+        if a < b {
+            self.parent[b as usize] = a;
+        } else {
+            self.parent[a as usize] = b;
+        }
+    }
+}
+
+/// Clusters of point indices (see module doc for order and tie semantics).
+pub fn euclidean_clusters(cloud: &Cloud, params: &EceParams) -> Vec<Vec<usize>> {
+    euclidean_clusters_budgeted(cloud, params, Budget::UNLIMITED).result
+}
+
+/// [`euclidean_clusters`] under a budget. On exhaustion the result holds the components found so
+/// far (a finer partition of the true clusters: pairs not yet examined are not joined).
+pub fn euclidean_clusters_budgeted(
+    cloud: &Cloud,
+    params: &EceParams,
+    budget: Budget,
+) -> Outcome<Vec<Vec<usize>>> {
+    let pts = cloud.points();
+    let tol = params.tolerance_m;
+    let mut meter = budget.start();
+    let finite: Vec<u32> = (0..pts.len() as u32)
+        .filter(|&i| {
+            let p = pts[i as usize];
+            p.x.is_finite() && p.y.is_finite() && p.z.is_finite()
+        })
+        .collect();
+    let cell = tol as f64 * (1.0 + 1e-5);
+    let grid = if tol > 0.0 && tol.is_finite() {
+        PackedGrid::fit(pts, cell)
+    } else {
+        None
+    };
+    // `order[k]` = original index of the k-th point in cell order; the DSU runs over k.
+    let (order, dsu) = match grid {
+        Some(g) => grid_components(pts, &finite, &g, tol, &mut meter),
+        None => kd_components(pts, &finite, tol, &mut meter),
+    };
+    let clusters = collect(pts.len(), &order, dsu, params);
+    Outcome {
+        result: clusters,
+        status: meter.status(),
+        quanta_used: meter.used(),
+    }
+}
+
+fn grid_components(
+    pts: &[Point3<f32>],
+    finite: &[u32],
+    g: &PackedGrid,
+    tol: f32,
+    meter: &mut crate::outcome::BudgetMeter,
+) -> (Vec<u32>, Dsu) {
+    let mut keyed: Vec<(u64, u32)> = finite
+        .iter()
+        .map(|&i| (g.key(&pts[i as usize]), i))
+        .collect();
+    keyed.sort_unstable();
+    let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
+    let sp: Vec<Point3<f32>> = order.iter().map(|&i| pts[i as usize]).collect();
+    // Cells: unique keys and their [start, end) ranges in cell order.
+    let mut keys: Vec<u64> = Vec::new();
+    let mut starts: Vec<u32> = Vec::new();
+    for (k, &(key, _)) in keyed.iter().enumerate() {
+        if keys.last() != Some(&key) {
+            keys.push(key);
+            starts.push(k as u32);
+        }
+    }
+    starts.push(keyed.len() as u32);
+    drop(keyed);
+    let mut dsu = Dsu::new(sp.len());
+    // Forward half of the 26-neighbourhood: (dx, dy) rows after (0, 0), plus (0, 0, +1).
+    let rows: [(i64, i64); 4] = [(0, 1), (1, -1), (1, 0), (1, 1)];
+    let link = |dsu: &mut Dsu, a: std::ops::Range<usize>, b: std::ops::Range<usize>, same: bool| {
+        for i in a.clone() {
+            let pi = sp[i];
+            let lo = if same { i + 1 } else { b.start };
+            for (j, pj) in sp.iter().enumerate().take(b.end).skip(lo) {
+                if within_tolerance(&pi, pj, tol) {
+                    let ri = dsu.find(i as u32);
+                    let rj = dsu.find(j as u32);
+                    if ri != rj {
+                        dsu.union_roots(ri, rj);
+                    }
+                }
+            }
+        }
+    };
+    let range = |c: usize| starts[c] as usize..starts[c + 1] as usize;
+    for c in 0..keys.len() {
+        let r = range(c);
+        if !meter.charge(r.len() as u64) {
+            break;
+        }
+        let key = keys[c];
+        link(&mut dsu, r.clone(), r.clone(), true);
+        // (0, 0, +1) is the next cell if present.
+        let up = PackedGrid::offset(key, 0, 0, 1);
+        if c + 1 < keys.len() && keys[c + 1] == up {
+            link(&mut dsu, r.clone(), range(c + 1), false);
+        }
+        for &(dx, dy) in &rows {
+            let first = PackedGrid::offset(key, dx, dy, -1);
+            let last = PackedGrid::offset(key, dx, dy, 1);
+            let mut n = keys.partition_point(|&k| k < first);
+            while n < keys.len() && keys[n] <= last {
+                link(&mut dsu, r.clone(), range(n), false);
+                n += 1;
+            }
+        }
+    }
+    (order, dsu)
+}
+
+/// General path (tolerance not positive, or coordinates spanning more than 2^21 cells): one
+/// k-d radius query per point, a slightly larger radius, filtered by [`within_tolerance`].
+fn kd_components(
+    pts: &[Point3<f32>],
+    finite: &[u32],
+    tol: f32,
+    meter: &mut crate::outcome::BudgetMeter,
+) -> (Vec<u32>, Dsu) {
+    let order = finite.to_vec();
+    let sp: Vec<Point3<f32>> = order.iter().map(|&i| pts[i as usize]).collect();
+    let mut dsu = Dsu::new(sp.len());
+    if !(tol >= 0.0 && tol.is_finite()) {
+        return (order, dsu); // NaN / negative / infinite tolerance: nothing is a neighbour
+    }
+    let index = KdIndex::build(&sp);
+    let mut nbrs = Vec::new();
+    let radius = tol * (1.0 + 1e-5) + f32::MIN_POSITIVE;
+    for i in 0..sp.len() {
+        if !meter.charge(1) {
+            break;
+        }
+        nbrs.clear();
+        index.within(&sp[i], radius, &mut nbrs);
+        for &j in &nbrs {
+            if j > i && within_tolerance(&sp[i], &sp[j], tol) {
+                let ri = dsu.find(i as u32);
+                let rj = dsu.find(j as u32);
+                if ri != rj {
+                    dsu.union_roots(ri, rj);
+                }
+            }
+        }
+    }
+    (order, dsu)
+}
+
+fn collect(n_all: usize, order: &[u32], mut dsu: Dsu, params: &EceParams) -> Vec<Vec<usize>> {
+    // Root (in DSU numbering) of each original index.
+    let mut root_of = vec![u32::MAX; n_all];
+    for (k, &i) in order.iter().enumerate() {
+        root_of[i as usize] = dsu.find(k as u32);
+    }
+    // Clusters numbered by their smallest original index (ascending scan).
+    let mut id_of_root = vec![u32::MAX; order.len()];
+    let mut clusters: Vec<Vec<usize>> = Vec::new();
+    for (i, &r) in root_of.iter().enumerate() {
+        if r == u32::MAX {
+            continue;
+        }
+        let id = &mut id_of_root[r as usize];
+        if *id == u32::MAX {
+            *id = clusters.len() as u32;
+            clusters.push(Vec::new());
+        }
+        clusters[*id as usize].push(i);
+    }
+    clusters.retain(|c| c.len() >= params.min_size && c.len() <= params.max_size);
+    // Stable: equal sizes keep the smallest-index order.
+    clusters.sort_by_key(|c| std::cmp::Reverse(c.len()));
     clusters
+}
+
+/// O(n^2) reference with the same predicate and output order (tests only; small n).
+pub fn euclidean_clusters_brute_force(cloud: &Cloud, params: &EceParams) -> Vec<Vec<usize>> {
+    let pts = cloud.points();
+    let finite: Vec<u32> = (0..pts.len() as u32)
+        .filter(|&i| {
+            let p = pts[i as usize];
+            p.x.is_finite() && p.y.is_finite() && p.z.is_finite()
+        })
+        .collect();
+    let n = finite.len();
+    let mut dsu = Dsu::new(n);
+    for a in 0..n {
+        for b in a + 1..n {
+            if within_tolerance(
+                &pts[finite[a] as usize],
+                &pts[finite[b] as usize],
+                params.tolerance_m,
+            ) {
+                let ra = dsu.find(a as u32);
+                let rb = dsu.find(b as u32);
+                if ra != rb {
+                    dsu.union_roots(ra, rb);
+                }
+            }
+        }
+    }
+    collect(pts.len(), &finite, dsu, params)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
 
     #[test]
     fn two_blobs_and_noise() {

@@ -1,15 +1,18 @@
 //! Voxel-grid downsampling (ALGORITHMS.md §3.3): one centroid (and mean colour) per occupied voxel
 //! on the absolute grid `floor(p / leaf)`, output sorted by voxel key (x, then y, then z) so the
-//! result is deterministic and independent of input order up to floating-point summation order.
+//! result is deterministic and independent of input order up to floating-point summation order
+//! (points are summed in input order, in `f64`).
+//!
+//! Fast path: packed 63-bit voxel keys in a hash map with a cheap deterministic hasher, then a
+//! sort of the occupied voxels only. Clouds spanning more than 2^21 voxels per axis take a
+//! general path with `(i64, i64, i64)` keys (same output).
 
+use super::grid::{KeyHash, PackedGrid};
 use crate::cloud::{Channels, Cloud};
 use nalgebra::Point3;
 use std::collections::HashMap;
 
-/// Per-voxel sums: position, colour, count, key.
-type VoxelAcc = ([f64; 3], [u32; 3], u32, (i32, i32, i32));
-
-/// Voxel key of a point on the absolute grid.
+/// Voxel key of a point on the absolute grid (f32 division; kept for callers' bookkeeping).
 #[inline]
 pub fn voxel_key(p: &Point3<f32>, leaf_m: f32) -> (i32, i32, i32) {
     (
@@ -19,61 +22,92 @@ pub fn voxel_key(p: &Point3<f32>, leaf_m: f32) -> (i32, i32, i32) {
     )
 }
 
-/// Downsamples `cloud` to voxel centroids of size `leaf_m`. Non-finite points are skipped.
-/// Labels/instances are not carried (a centroid has no single organ).
-/// Also returns, for each input point, the output voxel it fell into (`u32::MAX` for skipped).
+/// Per-voxel running sums.
+#[derive(Clone, Copy, Debug)]
+struct Acc {
+    sum: [f64; 3],
+    csum: [u32; 3],
+    n: u32,
+}
+
+/// Downsamples `cloud` to voxel centroids of size `leaf_m` (voxel index computed in f64 as
+/// `floor(p / leaf)`). Non-finite points are skipped. Labels/instances are not carried (a
+/// centroid has no single organ). Also returns, for each input point, the output voxel it fell
+/// into (`u32::MAX` for skipped points). Panics if `leaf_m` is not positive (programming error).
 pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>) {
     assert!(leaf_m > 0.0, "voxel leaf must be positive");
+    let leaf = leaf_m as f64;
+    let pts = cloud.points();
+    match PackedGrid::fit(pts, leaf) {
+        Some(g) => downsample_by(cloud, |p| g.key(p)),
+        None => downsample_by(cloud, |p| {
+            let c = PackedGrid::cell(p, leaf);
+            (c[0], c[1], c[2])
+        }),
+    }
+}
+
+fn downsample_by<K, F>(cloud: &Cloud, key: F) -> (Cloud, Vec<u32>)
+where
+    K: Copy + Ord + std::hash::Hash + Eq,
+    F: Fn(&Point3<f32>) -> K,
+{
     let pts = cloud.points();
     let cols = cloud.colors();
-    let mut acc: HashMap<(i32, i32, i32), usize> = HashMap::with_capacity(pts.len() / 4 + 1);
-    let mut sums: Vec<VoxelAcc> = Vec::new();
+    let mut slot_by_key: HashMap<K, u32, KeyHash> =
+        HashMap::with_capacity_and_hasher(pts.len() / 8 + 16, KeyHash::default());
+    let mut accs: Vec<Acc> = Vec::new();
+    let mut keys: Vec<K> = Vec::new();
     let mut slot_of = vec![u32::MAX; pts.len()];
     for (i, p) in pts.iter().enumerate() {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
             continue;
         }
-        let k = voxel_key(p, leaf_m);
-        let slot = *acc.entry(k).or_insert_with(|| {
-            sums.push(([0.0; 3], [0; 3], 0, k));
-            sums.len() - 1
+        let k = key(p);
+        let slot = *slot_by_key.entry(k).or_insert_with(|| {
+            accs.push(Acc {
+                sum: [0.0; 3],
+                csum: [0; 3],
+                n: 0,
+            });
+            keys.push(k);
+            (accs.len() - 1) as u32
         });
-        let s = &mut sums[slot];
-        s.0[0] += p.x as f64;
-        s.0[1] += p.y as f64;
-        s.0[2] += p.z as f64;
+        let a = &mut accs[slot as usize];
+        a.sum[0] += p.x as f64;
+        a.sum[1] += p.y as f64;
+        a.sum[2] += p.z as f64;
         if let Some(c) = cols {
-            for (acc, &v) in s.1.iter_mut().zip(&c[i]) {
-                *acc += v as u32;
+            for (s, &v) in a.csum.iter_mut().zip(&c[i]) {
+                *s += v as u32;
             }
         }
-        s.2 += 1;
-        slot_of[i] = slot as u32;
+        a.n += 1;
+        slot_of[i] = slot;
     }
-    let mut order: Vec<usize> = (0..sums.len()).collect();
-    order.sort_unstable_by_key(|&s| sums[s].3);
-    let mut rank = vec![0u32; sums.len()];
+    drop(slot_by_key);
+    let mut order: Vec<u32> = (0..accs.len() as u32).collect();
+    order.sort_unstable_by_key(|&s| keys[s as usize]);
+    let mut rank = vec![0u32; accs.len()];
     for (r, &s) in order.iter().enumerate() {
-        rank[s] = r as u32;
+        rank[s as usize] = r as u32;
     }
     let mut out = Cloud::new(Channels {
         color: cols.is_some(),
         label: false,
         instance: false,
     });
+    out.reserve(accs.len());
     for &s in &order {
-        let (sum, csum, n, _) = sums[s];
-        let nf = n as f64;
+        let a = accs[s as usize];
+        let nf = a.n as f64;
         let p = Point3::new(
-            (sum[0] / nf) as f32,
-            (sum[1] / nf) as f32,
-            (sum[2] / nf) as f32,
+            (a.sum[0] / nf) as f32,
+            (a.sum[1] / nf) as f32,
+            (a.sum[2] / nf) as f32,
         );
-        let rgb = [
-            (csum[0] as f64 / nf).round() as u8,
-            (csum[1] as f64 / nf).round() as u8,
-            (csum[2] as f64 / nf).round() as u8,
-        ];
+        let rgb = a.csum.map(|c| (c as f64 / nf).round() as u8);
+        // Growable: cannot be full.
         let _ = out.push_rgb(p, rgb);
     }
     for m in slot_of.iter_mut() {

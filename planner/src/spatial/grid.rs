@@ -1,0 +1,110 @@
+//! Packed voxel keys on the absolute grid `floor(p / cell)` (ALGORITHMS.md §3.3), shared by the
+//! voxel filter and Euclidean clustering, plus a cheap deterministic hasher for them.
+
+use nalgebra::Point3;
+use std::hash::{BuildHasherDefault, Hasher};
+
+/// Bits per axis of a packed key (3 x 21 = 63 bits).
+pub const AXIS_BITS: u32 = 21;
+const AXIS_MASK: u64 = (1 << AXIS_BITS) - 1;
+
+/// Integer voxel coordinates of finite points and their packing into `u64` keys whose order is
+/// the lexicographic order of `(x, y, z)` cell indices.
+#[derive(Clone, Debug)]
+pub struct PackedGrid {
+    pub cell_m: f64,
+    pub min: [i64; 3],
+}
+
+impl PackedGrid {
+    /// Cell of `p` (f64 division, so the key does not depend on f32 rounding of the quotient).
+    #[inline]
+    pub fn cell(p: &Point3<f32>, cell_m: f64) -> [i64; 3] {
+        [
+            (p.x as f64 / cell_m).floor() as i64,
+            (p.y as f64 / cell_m).floor() as i64,
+            (p.z as f64 / cell_m).floor() as i64,
+        ]
+    }
+
+    /// A grid for the finite points of `points`, or `None` when their cell range does not fit
+    /// 21 bits per axis (then callers use a slower general path) or there is no finite point.
+    pub fn fit(points: &[Point3<f32>], cell_m: f64) -> Option<PackedGrid> {
+        if !(cell_m > 0.0 && cell_m.is_finite()) {
+            return None;
+        }
+        let mut lo = [i64::MAX; 3];
+        let mut hi = [i64::MIN; 3];
+        for p in points {
+            if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
+                continue;
+            }
+            let c = Self::cell(p, cell_m);
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        }
+        if lo[0] == i64::MAX {
+            return None;
+        }
+        // Keep one spare cell on each side so that neighbour offsets never under/overflow.
+        for a in 0..3 {
+            if hi[a].checked_sub(lo[a])? >= (AXIS_MASK as i64) - 2 {
+                return None;
+            }
+            lo[a] -= 1;
+        }
+        Some(PackedGrid { cell_m, min: lo })
+    }
+
+    /// Packed key of integer cell `c` (must be inside the fitted range, +-1).
+    #[inline]
+    pub fn pack(&self, c: [i64; 3]) -> u64 {
+        let x = (c[0] - self.min[0]) as u64;
+        let y = (c[1] - self.min[1]) as u64;
+        let z = (c[2] - self.min[2]) as u64;
+        (x << (2 * AXIS_BITS)) | (y << AXIS_BITS) | z
+    }
+
+    /// Packed key of a finite point.
+    #[inline]
+    pub fn key(&self, p: &Point3<f32>) -> u64 {
+        self.pack(Self::cell(p, self.cell_m))
+    }
+
+    /// Key of the cell offset by `(dx, dy, dz)` from `key` (offsets in -1..=1; in range by the
+    /// spare cells).
+    #[inline]
+    pub fn offset(key: u64, dx: i64, dy: i64, dz: i64) -> u64 {
+        let x = ((key >> (2 * AXIS_BITS)) & AXIS_MASK) as i64 + dx;
+        let y = ((key >> AXIS_BITS) & AXIS_MASK) as i64 + dy;
+        let z = (key & AXIS_MASK) as i64 + dz;
+        ((x as u64) << (2 * AXIS_BITS)) | ((y as u64) << AXIS_BITS) | z as u64
+    }
+}
+
+/// Multiplicative (Fx-style) hasher for `u64` keys: fast and deterministic (no random state).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    #[inline]
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+        }
+    }
+    #[inline]
+    fn write_u64(&mut self, k: u64) {
+        self.0 = (self.0.rotate_left(5) ^ k).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+    #[inline]
+    fn finish(&self) -> u64 {
+        // Fold the high bits down: hashbrown uses the top 7 bits and the low bits.
+        self.0 ^ (self.0 >> 29)
+    }
+}
+
+/// `HashMap` state for [`KeyHasher`].
+pub type KeyHash = BuildHasherDefault<KeyHasher>;

@@ -1,0 +1,344 @@
+//! Spatial primitives against brute-force references (issue 2 §4): ECE, voxel grid, k-NN and
+//! radius search, and the thesis's k-d tree example.
+
+mod core_common;
+
+use nalgebra::Point3;
+use planner::outcome::Status;
+use planner::spatial::ece::euclidean_clusters_brute_force;
+use planner::spatial::{
+    euclidean_clusters, euclidean_clusters_budgeted, voxel_downsample_with_map, within_tolerance,
+    EceParams, KdIndex, KdTreeReference,
+};
+use planner::{Budget, Channels, Cloud};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+
+fn random_cloud(n: usize, extent: f32, seed: u64) -> Cloud {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    Cloud::from_points(
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.gen_range(-extent..extent),
+                    rng.gen_range(-extent..extent),
+                    rng.gen_range(-extent..extent),
+                )
+            })
+            .collect(),
+    )
+}
+
+/// Points on a lattice of spacing exactly `tol` (exact in binary): every lattice neighbour is a
+/// tie at the boundary; with random holes so that components vary.
+fn lattice_with_ties(seed: u64, tol: f32) -> Cloud {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut pts = Vec::new();
+    for x in -6..6 {
+        for y in -6..6 {
+            for z in -2..2 {
+                if rng.gen_bool(0.45) {
+                    pts.push(Point3::new(x as f32 * tol, y as f32 * tol, z as f32 * tol));
+                }
+            }
+        }
+    }
+    // A few points a hair beyond the boundary and non-finite points.
+    pts.push(Point3::new(100.0, 0.0, 0.0));
+    pts.push(Point3::new(100.0 + tol * 1.000_001, 0.0, 0.0));
+    pts.push(Point3::new(f32::NAN, 0.0, 0.0));
+    Cloud::from_points(pts)
+}
+
+#[test]
+fn ece_matches_brute_force_on_random_clouds() {
+    for seed in 0..12 {
+        let n = 200 + 150 * seed as usize;
+        let c = random_cloud(n, 0.25, seed);
+        for (tol, min) in [(0.02f32, 1usize), (0.035, 3), (0.05, 10)] {
+            let p = EceParams::new(tol, min);
+            let fast = euclidean_clusters(&c, &p);
+            let slow = euclidean_clusters_brute_force(&c, &p);
+            assert_eq!(fast, slow, "seed {seed} tol {tol}");
+        }
+    }
+}
+
+#[test]
+fn ece_boundary_ties_are_inclusive_and_identical() {
+    for (seed, tol) in [(1u64, 0.5f32), (2, 0.25), (3, 0.01), (4, 0.003)] {
+        let c = lattice_with_ties(seed, tol);
+        let p = EceParams {
+            tolerance_m: tol,
+            min_size: 1,
+            max_size: 40,
+        };
+        let fast = euclidean_clusters(&c, &p);
+        assert_eq!(fast, euclidean_clusters_brute_force(&c, &p), "tol {tol}");
+    }
+    // Inclusive: two points exactly tol apart are one cluster; a hair more, two.
+    let tie = Cloud::from_points(vec![Point3::new(0.0, 0.0, 0.0), Point3::new(0.5, 0.0, 0.0)]);
+    assert!(within_tolerance(&tie.points()[0], &tie.points()[1], 0.5));
+    assert_eq!(
+        euclidean_clusters(&tie, &EceParams::new(0.5, 1)),
+        vec![vec![0, 1]]
+    );
+    assert_eq!(
+        euclidean_clusters(&tie, &EceParams::new(0.499_99, 1)).len(),
+        2
+    );
+}
+
+#[test]
+fn ece_order_size_limits_and_degenerate_tolerances() {
+    // Sizes 3, 5, 3, 1 built left to right; the 3-clusters are ordered by smallest index.
+    let mut pts = Vec::new();
+    for (k, size) in [3usize, 5, 3, 1].iter().enumerate() {
+        for j in 0..*size {
+            pts.push(Point3::new(k as f32 * 10.0 + j as f32 * 0.1, 0.0, 0.0));
+        }
+    }
+    let c = Cloud::from_points(pts);
+    let out = euclidean_clusters(&c, &EceParams::new(0.15, 2));
+    assert_eq!(
+        out,
+        vec![vec![3, 4, 5, 6, 7], vec![0, 1, 2], vec![8, 9, 10]]
+    );
+    let capped = euclidean_clusters(
+        &c,
+        &EceParams {
+            tolerance_m: 0.15,
+            min_size: 1,
+            max_size: 4,
+        },
+    );
+    assert_eq!(capped, vec![vec![0, 1, 2], vec![8, 9, 10], vec![11]]);
+    // Zero tolerance joins only coincident points; NaN tolerance joins nothing.
+    let dup = Cloud::from_points(vec![Point3::new(1.0, 1.0, 1.0); 3]);
+    assert_eq!(
+        euclidean_clusters(&dup, &EceParams::new(0.0, 1)),
+        vec![vec![0, 1, 2]]
+    );
+    assert_eq!(
+        euclidean_clusters(&dup, &EceParams::new(f32::NAN, 1)).len(),
+        3
+    );
+    // Huge extent (beyond the packed grid) takes the general path with the same answer.
+    let wide = Cloud::from_points(vec![
+        Point3::new(-1e6, 0.0, 0.0),
+        Point3::new(-1e6 + 0.0625, 0.0, 0.0),
+        Point3::new(1e6, 0.0, 0.0),
+    ]);
+    let p = EceParams::new(0.0625, 1);
+    assert_eq!(
+        euclidean_clusters(&wide, &p),
+        euclidean_clusters_brute_force(&wide, &p)
+    );
+    assert_eq!(euclidean_clusters(&wide, &p)[0], vec![0, 1]);
+}
+
+#[test]
+fn ece_budget_exhausts_with_a_finer_partition() {
+    let c = core_common::bench_plant(20_000, 0.001, 11);
+    let p = EceParams::new(0.01, 1);
+    let full = euclidean_clusters_budgeted(&c, &p, Budget::UNLIMITED);
+    assert_eq!(full.status, Status::Done);
+    let part = euclidean_clusters_budgeted(&c, &p, Budget::quanta(5_000));
+    assert_eq!(part.status, Status::BudgetExhausted);
+    assert!(part.result.len() > full.result.len());
+    assert_eq!(
+        part,
+        euclidean_clusters_budgeted(&c, &p, Budget::quanta(5_000))
+    );
+    // Every partial cluster lies inside one full cluster.
+    let mut id = vec![usize::MAX; c.len()];
+    for (k, cl) in full.result.iter().enumerate() {
+        for &i in cl {
+            id[i] = k;
+        }
+    }
+    for cl in &part.result {
+        assert!(cl.iter().all(|&i| id[i] == id[cl[0]]));
+    }
+}
+
+/// Reference voxel filter: BTreeMap keyed by f64 floor, sums in input order.
+fn voxel_reference(c: &Cloud, leaf: f32) -> Vec<(Point3<f32>, [u8; 3])> {
+    type Acc = ([f64; 3], [u32; 3], u32);
+    let mut m: BTreeMap<(i64, i64, i64), Acc> = BTreeMap::new();
+    for (i, p) in c.points().iter().enumerate() {
+        if !p.x.is_finite() || !p.y.is_finite() || !p.z.is_finite() {
+            continue;
+        }
+        let l = leaf as f64;
+        let k = (
+            (p.x as f64 / l).floor() as i64,
+            (p.y as f64 / l).floor() as i64,
+            (p.z as f64 / l).floor() as i64,
+        );
+        let e = m.entry(k).or_insert(([0.0; 3], [0; 3], 0));
+        e.0[0] += p.x as f64;
+        e.0[1] += p.y as f64;
+        e.0[2] += p.z as f64;
+        let rgb = c.colors().map_or([0; 3], |cs| cs[i]);
+        for (acc, v) in e.1.iter_mut().zip(rgb) {
+            *acc += v as u32;
+        }
+        e.2 += 1;
+    }
+    m.values()
+        .map(|(s, cs, n)| {
+            let nf = *n as f64;
+            (
+                Point3::new((s[0] / nf) as f32, (s[1] / nf) as f32, (s[2] / nf) as f32),
+                cs.map(|v| (v as f64 / nf).round() as u8),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn voxel_counts_and_centroids_match_reference() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut c = Cloud::new(Channels::XYZ_RGB);
+    for _ in 0..20_000 {
+        let p = Point3::new(
+            rng.gen_range(-0.3f32..0.3),
+            rng.gen_range(-0.3f32..0.3),
+            rng.gen_range(0.0f32..1.5),
+        );
+        c.push_rgb(p, [rng.gen(), rng.gen(), rng.gen()]).unwrap();
+    }
+    // Points exactly on voxel faces and a NaN.
+    c.push_rgb(Point3::new(0.0, 0.0, 0.005), [1, 2, 3]).unwrap();
+    c.push_rgb(Point3::new(-0.005, 0.01, 0.0), [1, 2, 3])
+        .unwrap();
+    c.push_rgb(Point3::new(f32::NAN, 0.0, 0.0), [1, 2, 3])
+        .unwrap();
+    for leaf in [0.005f32, 0.02, 0.1] {
+        let (d, map) = voxel_downsample_with_map(&c, leaf);
+        let r = voxel_reference(&c, leaf);
+        assert_eq!(d.len(), r.len(), "leaf {leaf}");
+        for (k, (p, rgb)) in r.iter().enumerate() {
+            assert_eq!(d.points()[k], *p);
+            assert_eq!(d.colors().unwrap()[k], *rgb);
+        }
+        // The map points each input at the voxel containing it.
+        for (i, &v) in map.iter().enumerate() {
+            let p = c.points()[i];
+            if !p.x.is_finite() {
+                assert_eq!(v, u32::MAX);
+                continue;
+            }
+            let q = d.points()[v as usize];
+            assert!(
+                (p - q).abs().max() <= leaf * 1.0001,
+                "{p:?} in voxel at {q:?}"
+            );
+        }
+    }
+}
+
+fn brute_knn(pts: &[Point3<f32>], q: &Point3<f32>, k: usize) -> Vec<f32> {
+    let mut d: Vec<f32> = pts.iter().map(|p| (p - q).norm_squared().sqrt()).collect();
+    d.sort_by(f32::total_cmp);
+    d.truncate(k);
+    d
+}
+
+#[test]
+fn knn_and_radius_match_brute_force() {
+    let c = random_cloud(3_000, 0.5, 9);
+    let pts = c.points();
+    let idx = KdIndex::build(pts);
+    let queries = random_cloud(200, 0.6, 10);
+    let mut out = Vec::new();
+    for q in queries.points().iter().chain(&pts[..50]) {
+        for k in [1usize, 5, 17] {
+            out.clear();
+            idx.knn(q, k, &mut out);
+            let got: Vec<f32> = out.iter().map(|x| x.1).collect();
+            let want = brute_knn(pts, q, k);
+            assert_eq!(got.len(), want.len());
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-6, "{g} vs {w}");
+            }
+            for &(i, d) in &out {
+                assert!(((pts[i] - q).norm() - d).abs() <= 1e-6);
+            }
+        }
+        let (i, d) = idx.nearest(q).unwrap();
+        assert!((d - brute_knn(pts, q, 1)[0]).abs() <= 1e-6);
+        assert!(((pts[i] - q).norm() - d).abs() <= 1e-6);
+        // Radius search: inclusive on the f32 squared distance.
+        let r = 0.07f32;
+        let mut within = Vec::new();
+        idx.within(q, r, &mut within);
+        within.sort_unstable();
+        let want: Vec<usize> = (0..pts.len())
+            .filter(|&j| {
+                let d = pts[j] - q;
+                d.x * d.x + d.y * d.y + d.z * d.z <= r * r
+            })
+            .collect();
+        assert_eq!(within, want);
+    }
+    // Boundary tie: a point exactly at the radius is included.
+    let two = KdIndex::build(&[Point3::new(0.0, 0.0, 0.0), Point3::new(0.25, 0.0, 0.0)]);
+    let mut w = Vec::new();
+    two.within(&Point3::new(0.0, 0.0, 0.0), 0.25, &mut w);
+    w.sort_unstable();
+    assert_eq!(w, vec![0, 1]);
+    assert!(KdIndex::build(&[]).nearest(&Point3::origin()).is_none());
+}
+
+#[test]
+fn thesis_kd_tree_example_has_root_5_9() {
+    let pts = [[1.0, 3.0], [2.0, 7.0], [5.0, 9.0], [8.0, 2.0], [9.0, 5.0]];
+    let t = KdTreeReference::<2>::build(&pts);
+    assert_eq!(t.root_point(), Some([5.0, 9.0]));
+    let root = &t.nodes[t.root.unwrap()];
+    assert_eq!(root.axis, 0);
+    // Left of x = 5: (1,3), (2,7) split on y at the upper median (2,7); right: (9,5) over (8,2).
+    assert_eq!(t.nodes[root.left.unwrap()].point, [2.0, 7.0]);
+    assert_eq!(t.nodes[root.right.unwrap()].point, [9.0, 5.0]);
+    // Pruned search equals brute force on random 3-D points.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let p3: Vec<[f64; 3]> = (0..500)
+        .map(|_| [rng.gen(), rng.gen(), rng.gen()])
+        .collect();
+    let t3 = KdTreeReference::<3>::build(&p3);
+    for _ in 0..100 {
+        let q = [rng.gen(), rng.gen(), rng.gen()];
+        let (i, d) = t3.nearest(&q).unwrap();
+        let best = p3
+            .iter()
+            .map(|p| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(d, best);
+        let pi = p3[i];
+        assert_eq!(
+            ((pi[0] - q[0]).powi(2) + (pi[1] - q[1]).powi(2) + (pi[2] - q[2]).powi(2)).sqrt(),
+            d
+        );
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Random small clouds with coordinates on a coarse grid (many exact ties).
+    #[test]
+    fn ece_equals_brute_force_prop(
+        coords in proptest::collection::vec((0i32..12, 0i32..12, 0i32..4), 1..120),
+        tol_steps in 1u32..5,
+        min_size in 1usize..4,
+    ) {
+        let step = 0.125f32;
+        let c = Cloud::from_points(coords.iter().map(|&(x, y, z)| Point3::new(x as f32 * step, y as f32 * step, z as f32 * step)).collect());
+        let p = EceParams::new(step * tol_steps as f32, min_size);
+        prop_assert_eq!(euclidean_clusters(&c, &p), euclidean_clusters_brute_force(&c, &p));
+    }
+}

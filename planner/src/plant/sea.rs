@@ -481,27 +481,6 @@ pub(crate) fn to32(p: &Point3<f64>) -> Point3<f32> {
     Point3::new(p.x as f32, p.y as f32, p.z as f32)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn gains_match_eq_5_8_and_5_9() {
-        let c = SeaConfig::default();
-        assert!((c.g_psi(0.0) - 1.0).abs() < 1e-12);
-        assert_eq!(c.g_psi(45f64.to_radians()), 0.0);
-        assert!((c.g_d(0.015) - 1.0).abs() < 1e-12);
-        assert!((c.g_d(0.03) - (1.0 - 100.0 * 0.015f64.powi(2))).abs() < 1e-12);
-        assert!((c.g_d(0.10) - 0.2775).abs() < 1e-9, "{}", c.g_d(0.10));
-        assert_eq!(c.g_d(0.115), 0.0);
-        // g_th = 0.1 <=> psi <= ~38 deg at g_d ~ 1.
-        assert!(c.g_psi(37f64.to_radians()) > 0.1 && c.g_psi(39f64.to_radians()) < 0.1);
-        let o = Point3::origin();
-        assert_eq!(c.gain(&o, &Point3::new(0.01, 0.0, 0.0)), 0.0, "not upward");
-        assert_eq!(c.gain(&o, &o), 0.0);
-    }
-}
-
 /// Stem thickness estimate (not in the thesis; used by the pipeline's `adapt_to_stem` option):
 /// for every chain node in the lower half of the candidate, the `P_d1` points of a horizontal
 /// slab `|dz| < d1` around the node that are connected to it (2-D links < 1.5 d1) form the stem
@@ -568,4 +547,25 @@ pub fn estimate_stem_diameter_m(
     }
     per_node.sort_by(f64::total_cmp);
     Some(per_node[per_node.len() / 2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gains_match_eq_5_8_and_5_9() {
+        let c = SeaConfig::default();
+        assert!((c.g_psi(0.0) - 1.0).abs() < 1e-12);
+        assert_eq!(c.g_psi(45f64.to_radians()), 0.0);
+        assert!((c.g_d(0.015) - 1.0).abs() < 1e-12);
+        assert!((c.g_d(0.03) - (1.0 - 100.0 * 0.015f64.powi(2))).abs() < 1e-12);
+        assert!((c.g_d(0.10) - 0.2775).abs() < 1e-9, "{}", c.g_d(0.10));
+        assert_eq!(c.g_d(0.115), 0.0);
+        // g_th = 0.1 <=> psi <= ~38 deg at g_d ~ 1.
+        assert!(c.g_psi(37f64.to_radians()) > 0.1 && c.g_psi(39f64.to_radians()) < 0.1);
+        let o = Point3::origin();
+        assert_eq!(c.gain(&o, &Point3::new(0.01, 0.0, 0.0)), 0.0, "not upward");
+        assert_eq!(c.gain(&o, &o), 0.0);
+    }
 }

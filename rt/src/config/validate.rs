@@ -46,7 +46,14 @@ impl Validator {
 
     /// Integer or float in the closed range `lo..=hi`.
     pub fn range<T: PartialOrd + Display + Copy>(&mut self, field: &str, v: T, lo: T, hi: T) {
-        if !(v >= lo && v <= hi) {
+        let inside = matches!(
+            (v.partial_cmp(&lo), v.partial_cmp(&hi)),
+            (
+                Some(std::cmp::Ordering::Greater | std::cmp::Ordering::Equal),
+                Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+            )
+        );
+        if !inside {
             self.fail(field, v, format!("must be in {lo}..={hi}"));
         }
     }
@@ -82,7 +89,7 @@ impl Validator {
 
     /// `a < b` for a pair given as `[a, b]`.
     pub fn ordered_pair(&mut self, field: &str, v: [f64; 2]) {
-        if !(v[0] < v[1]) {
+        if v[0].partial_cmp(&v[1]) != Some(std::cmp::Ordering::Less) {
             self.fail(field, fmt_arr(&v), "must be [low, high] with low < high");
         }
     }

@@ -996,11 +996,38 @@ impl Mission {
                 self.stop_at_odom = None;
                 let _ = io.ugv.command(UgvCommand::Stop);
                 self.enter(now, io, Phase::StopUgv, Note::None);
+                return;
             }
-            return;
         }
         if self.poll_detector(now, io) {
-            if let Some(d) = self.registered_unprocessed() {
+            // Nearest registered, unprocessed marker ahead (a nearer one seen later wins).
+            let mut best: Option<(MarkerDetection, f64)> = None;
+            for d in self.detections.iter().copied() {
+                if self.p.registry_entry(d.id).is_none() || self.processed.contains(&d.id) {
+                    continue;
+                }
+                let x = (self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m)
+                    .translation
+                    .x;
+                if best.is_none_or(|(_, bx)| x < bx) {
+                    best = Some((d, x));
+                }
+            }
+            let pending_ahead = self
+                .stop_at_odom
+                .map(|s| s - self.odom_m() + self.p.stop_x_offset_m);
+            let take = match (best, pending_ahead) {
+                (Some((d, x)), Some(p)) => {
+                    (x < p - 0.05 && self.cur.is_none_or(|c| c.marker_id != d.id)).then_some(d)
+                }
+                (Some((d, _)), None) => Some(d),
+                _ => None,
+            };
+            if let Some(d) = take {
+                if self.cur.is_some() {
+                    // Re-target: the plant record is replaced before anything was done with it.
+                    self.next_plant_idx -= 1;
+                }
                 // §2 step 2: stop with the marker abeam of the arm base. The detection gives the
                 // marker's x in {B} (driving direction); dead-reckon the rest on odometry.
                 let t_b_m = self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m;

@@ -147,7 +147,7 @@ fn in_range(addr: u16, cnt: u16, base: u16, len: u16) -> bool {
 
 /// Answers one request from the register image (no faults).
 fn answer(shared: &TmShared, req: &Request<'_>, short: bool) -> Result<Response, ExceptionCode> {
-    let cut = |n: u16| if short { n.saturating_sub(1).max(0) } else { n };
+    let cut = |n: u16| if short { n.saturating_sub(1) } else { n };
     match req {
         Request::ReadInputRegisters(addr, cnt) => {
             if !in_range(*addr, *cnt, reg::STATUS_BASE, reg::STATUS_LEN) {

@@ -77,8 +77,7 @@ impl Default for SafetyConfig {
                     max_m: [0.5, 0.4, -0.02],
                 },
             ],
-            // joint 1 turned away from the row: camera and tool clear of plants while driving
-            travel_pose_deg: [45.0, -30.0, 135.0, -75.0, 90.0, 0.0],
+            travel_pose_deg: [-90.0, -30.0, 135.0, -75.0, 90.0, 0.0],
             travel_pose_tol_deg: 2.0,
             ugv_max_linear_mps: 0.5,
             ugv_max_angular_radps: 0.5,

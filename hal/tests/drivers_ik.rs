@@ -18,6 +18,7 @@ fn run(kin: Tm5Kinematics, n: usize, seed: u64, current_near: bool) -> (usize, u
     let mut solved = 0;
     let mut worst_pos = 0.0f64;
     let mut worst_rot = 0.0f64;
+    let mut iters: Vec<u32> = Vec::with_capacity(n);
     for _ in 0..n {
         let q = random_q(&mut rng, &lim);
         let target = kin.fk(&q);
@@ -50,12 +51,23 @@ fn run(kin: Tm5Kinematics, n: usize, seed: u64, current_near: bool) -> (usize, u
         );
         worst_pos = worst_pos.max(pos);
         worst_rot = worst_rot.max(rot);
+        iters.push(sol.iterations);
         solved += 1;
     }
+    iters.sort_unstable();
+    let pct = |f: f64| {
+        iters
+            .get(((iters.len().max(1) - 1) as f64 * f) as usize)
+            .copied()
+            .unwrap_or(0)
+    };
     println!(
-        "IK: solved {solved}/{n} (current_near={current_near}), worst {:.3e} mm, {:.3e} deg",
+        "IK: solved {solved}/{n} (current_near={current_near}), worst {:.3e} mm, {:.3e} deg, LM iterations p50 {} p99 {} max {}",
         worst_pos * 1e3,
-        worst_rot.to_degrees()
+        worst_rot.to_degrees(),
+        pct(0.5),
+        pct(0.99),
+        pct(1.0)
     );
     (solved, n)
 }

@@ -216,11 +216,15 @@ fn mb_state(j: [f32; 6]) -> Arc<Mutex<MbState>> {
 
 #[test]
 fn config_validation_names_the_key() {
-    let mut c = Tm5Config::default();
-    c.poll_hz = 0.0;
+    let c = Tm5Config {
+        poll_hz: 0.0,
+        ..Default::default()
+    };
     assert_eq!(c.validate().unwrap_err().key, "poll_hz");
-    let mut c = Tm5Config::default();
-    c.modbus_addr = "robot".into();
+    let c = Tm5Config {
+        modbus_addr: "robot".into(),
+        ..Default::default()
+    };
     assert_eq!(c.validate().unwrap_err().key, "modbus_addr");
     assert!(Tm5Config::default().validate().is_ok());
     let toml_txt = "modbus_addr = \"10.0.0.5:502\"\nunit_id = 2\npoll_hz = 25.0\n";

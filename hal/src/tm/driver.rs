@@ -10,7 +10,8 @@
 //!   `TMSCT` scripts (`PTP("JPP",..)` + `QueueTag(tag,0)`, `StopAndClearBuffer()`, `Pause()`,
 //!   `Resume()`), matches `TMSCT` replies by id (timeout counted), and tracks completion of
 //!   QueueTags from `TMSTA 01,tag,true` (queried every `tag_poll_ms` for the oldest pending tag;
-//!   unsolicited ones are accepted too). CPERR and ERROR replies are counted and kept.
+//!   unsolicited ones are accepted too; pending tags survive a reconnect and are queried again,
+//!   `none` drops them as lost). CPERR and ERROR replies are counted and kept.
 //!
 //! The control thread only reads a lock-free latest-value cell and pushes into a bounded
 //! `ArrayQueue`; a lost connection never blocks it (commands are refused with
@@ -82,6 +83,8 @@ counters! {
     ln_script_warnings,
     ln_script_errors,
     ln_tags_completed,
+    /// Pending tags the controller no longer knows (`TMSTA 01,tag,none`, e.g. after a restart).
+    ln_tags_lost,
     /// Unexpected headers or reply ids.
     ln_unexpected,
     /// Commands refused because the Listen Node was down or the mailbox full.
@@ -491,6 +494,8 @@ async fn listen_task(io: Rc<Io>) {
     let mut backoff = min_backoff;
     let ct = Duration::from_millis(io.cfg.connect_timeout_ms);
     let mut next_id: u32 = 1;
+    // Pending QueueTags survive a reconnect: they are queried again on the new connection.
+    let mut tags: heapless::Vec<(u32, Instant), 32> = heapless::Vec::new();
     while !io.stopped() {
         let stream = match tokio::time::timeout(ct, tokio::net::TcpStream::connect(addr)).await {
             Ok(Ok(s)) => s,
@@ -509,24 +514,23 @@ async fn listen_task(io: Rc<Io>) {
             inc(&io.c.commands_refused);
         }
         io.listen_up.store(true, Ordering::Release);
+        let pending = tags.len() as u8;
         io.update(|s| {
             s.listen_connected = true;
             s.in_listen_node = None;
-            s.pending_tags = 0;
+            s.pending_tags = pending;
         });
         let mut sess = LnSession {
             next_id,
             scripts: heapless::Vec::new(),
-            tags: heapless::Vec::new(),
+            tags: core::mem::take(&mut tags),
             frame: ln::FrameBuf::new(),
         };
         let shutdown = run_session(&io, stream, &mut sess).await;
         next_id = sess.next_id;
+        tags = core::mem::take(&mut sess.tags);
         io.listen_up.store(false, Ordering::Release);
-        io.update(|s| {
-            s.listen_connected = false;
-            s.pending_tags = 0;
-        });
+        io.update(|s| s.listen_connected = false);
         if shutdown {
             break;
         }
@@ -702,6 +706,12 @@ fn handle_frame(io: &Io, sess: &mut LnSession, f: &ln::LnFrame) {
                 io.update(|s| s.in_listen_node = Some(entered));
             }
             Ok(TmstaReply::TagStatus { tag, status }) => {
+                if status == TagState::Unknown && sess.tags.iter().any(|(t, _)| *t == tag) {
+                    sess.tags.retain(|(t, _)| *t != tag);
+                    inc(&io.c.ln_tags_lost);
+                    let pending = sess.tags.len() as u8;
+                    io.update(|s| s.pending_tags = pending);
+                }
                 if status == TagState::Done {
                     let was_pending = sess.tags.iter().any(|(t, _)| *t == tag);
                     sess.tags.retain(|(t, _)| *t != tag);

@@ -93,6 +93,49 @@ pub fn sea(a: SeaArgs) -> anyhow::Result<()> {
         });
     }
     stats("sea", &name, cloud.len(), &mut times, last);
+    // Optimizer: 50 cylinder viewpoints (5 layers x 10) for the gap 0.30..0.36 m against the
+    // whole cloud, stem = the SEA stem of the last run (voxel centroids).
+    let index = SeaIndex::build(&cloud, &sea_cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let occ = occlusion_check(&index, &sea_cfg, &occ_cfg, Budget::UNLIMITED).result;
+    let stem: Vec<nalgebra::Point3<f32>> = occ
+        .sea
+        .stem_indices()
+        .iter()
+        .map(|&i| index.d1.points()[i])
+        .collect();
+    let vp_cfg = planner::plant::CylinderConfig {
+        n_layers: 5,
+        n_per_layer: 10,
+        ..Default::default()
+    };
+    let poses: Vec<nalgebra::Isometry3<f64>> =
+        planner::plant::cylinder_viewpoints(0.30, 0.36, &vp_cfg)
+            .iter()
+            .map(|v| v.t_p_vp)
+            .collect();
+    let mut times = Vec::new();
+    let mut best = 0;
+    for _ in 0..a.runs.max(1) {
+        let t = Instant::now();
+        let r = planner::plant::rank_viewpoints(
+            &cloud,
+            &stem,
+            0.30,
+            0.36,
+            &poses,
+            &Default::default(),
+            Budget::UNLIMITED,
+        );
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        best = r.result.first().map_or(0, |x| x.blocking_index);
+    }
+    stats(
+        "optimizer_50_viewpoints",
+        &name,
+        cloud.len(),
+        &mut times,
+        serde_json::json!({ "viewpoints": poses.len(), "best_bi": best }),
+    );
     Ok(())
 }
 

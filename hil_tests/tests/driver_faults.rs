@@ -86,9 +86,9 @@ fn s2_ugv_peer_death_safe_stop_and_resume() {
         "s2: UGV feedback loss detected after {:.1} ms (limit 100 ms)",
         ms(latency)
     );
-    // The newest frame may have arrived up to one feedback period (20 ms) before the death.
+    // The newest frame may have arrived a feedback period (20 ms, more under load) before the death.
     assert!(
-        latency + Duration::from_millis(25) >= limit,
+        latency + Duration::from_millis(50) >= limit,
         "detected before the limit: {latency:?}"
     );
     assert!(

@@ -37,7 +37,7 @@ pub struct LocalizationConfig {
 impl Default for LocalizationConfig {
     fn default() -> Self {
         LocalizationConfig {
-            q_init_deg: [-90.0, -30.0, 135.0, -75.0, 90.0, 0.0],
+            q_init_deg: [-90.0, -30.0, 135.0, -45.0, 90.0, 0.0],
             sweep_end_deg: 90.0,
             sweep_speed_frac: 0.03,
             move_speed_frac: 0.3,

@@ -74,10 +74,12 @@ impl Default for SafetyConfig {
                 KeepOutBox {
                     name: "ugv_body".into(),
                     min_m: [-0.5, -0.4, -0.6],
-                    max_m: [0.5, 0.4, -0.02],
+                    // The simulated arm base sits 0.18 m above the platform foam: the closer
+                    // marker view dips to -0.2 m, so the body box starts below that.
+                    max_m: [0.5, 0.4, -0.25],
                 },
             ],
-            travel_pose_deg: [-90.0, -30.0, 135.0, -75.0, 90.0, 0.0],
+            travel_pose_deg: [45.0, -30.0, 135.0, -45.0, 90.0, 0.0],
             travel_pose_tol_deg: 2.0,
             ugv_max_linear_mps: 0.5,
             ugv_max_angular_radps: 0.5,

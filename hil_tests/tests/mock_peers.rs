@@ -42,12 +42,8 @@ async fn modbus_register_map_fk_and_faults() {
     assert_eq!(b.joints_deg, [0.0, 0.0, 90.0, 0.0, 90.0, 0.0]);
     // Issue 4 FK vector: q = (0,0,90,0,90,0) deg -> flange at (0.5175, -0.1223, 0.46105) m.
     let want = [517.5f32, -122.3, 461.05];
-    for k in 0..3 {
-        assert!(
-            (b.pose_flange[k] - want[k]).abs() < 0.05,
-            "{:?}",
-            b.pose_flange
-        );
+    for (k, w) in want.iter().enumerate() {
+        assert!((b.pose_flange[k] - w).abs() < 0.05, "{:?}", b.pose_flange);
     }
     assert_eq!(b.pose_tool, b.pose_flange, "no tool configured");
     let di = tokio::time::timeout(T, ctx.read_discrete_inputs(7201, 2))

@@ -369,9 +369,13 @@ fn prbonn_tomato_known_transform_is_recovered() {
     // Units are millimetres: 2 deg about the cloud's centroid and 10 mm; correspondence
     // distance 20 mm.
     let n = day.len() as f64;
-    let c = day.points().iter().fold(nalgebra::Vector3::zeros(), |a, p| {
-        a + nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64)
-    }) / n;
+    let c = day
+        .points()
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |a, p| {
+            a + nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64)
+        })
+        / n;
     let truth = Isometry3::translation(c.x, c.y, c.z)
         * motion(2.0, 10.0)
         * Isometry3::translation(-c.x, -c.y, -c.z);

@@ -153,9 +153,7 @@ fn occlusion_check_finds_a_removed_6cm_band_within_one_bin() {
     );
     println!("intact: {:?}", rep.regions);
     assert!(
-        rep.regions
-            .iter()
-            .all(|r| r.last_bin - r.first_bin < 3),
+        rep.regions.iter().all(|r| r.last_bin - r.first_bin < 3),
         "{:?}",
         rep.regions
     );

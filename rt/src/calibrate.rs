@@ -23,7 +23,8 @@ pub enum CalibrateError {
 
 fn pose(v: &[f64]) -> Option<Isometry3<f64>> {
     let q = Quaternion::new(v[6], v[3], v[4], v[5]);
-    if !(q.norm() > 1e-9) {
+    let n = q.norm();
+    if n.is_nan() || n <= 1e-9 {
         return None;
     }
     Some(Isometry3::from_parts(

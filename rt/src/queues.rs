@@ -168,6 +168,8 @@ impl From<&planner::Status> for JobStatus {
 }
 
 /// Planner result payloads (fixed size).
+// Fixed-size on purpose: results travel through a preallocated queue, boxing would allocate.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Payload {
     None,
@@ -312,6 +314,8 @@ impl Links {
     }
 
     /// Submits a job (non-blocking). On a full queue the job is handed back (counted).
+    // The job is handed back by value so the caller keeps it without allocating.
+    #[allow(clippy::result_large_err)]
     pub fn submit_job(&self, msg: JobMsg) -> Result<(), JobMsg> {
         self.planner_in_flight.fetch_add(1, Ordering::AcqRel);
         match self.jobs.push(msg) {

@@ -225,7 +225,7 @@ pub fn icp(a: IcpArgs) -> anyhow::Result<()> {
 
 pub fn voxel(a: VoxelArgs) -> anyhow::Result<()> {
     let (cloud, input) = load_input(&a.input)?;
-    if !(a.leaf_m > 0.0) {
+    if a.leaf_m.is_nan() || a.leaf_m <= 0.0 {
         bail!("--leaf-m must be positive");
     }
     let (median, min, out) = time(a.repeat, || voxel_downsample(&cloud, a.leaf_m));
@@ -290,8 +290,8 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
         let chunks: Vec<&[Point3<f32>]> = queries.chunks(chunk).collect();
         let mut partial = vec![0.0f64; chunks.len()];
         std::thread::scope(|s| {
-            let mut slots: Vec<Vec<(&mut f64, &[Point3<f32>])>> =
-                (0..n_threads).map(|_| Vec::new()).collect();
+            type Slot<'a> = Vec<(&'a mut f64, &'a [Point3<f32>])>;
+            let mut slots: Vec<Slot> = (0..n_threads).map(|_| Vec::new()).collect();
             for (k, (p, c)) in partial.iter_mut().zip(&chunks).enumerate() {
                 slots[k % n_threads].push((p, c));
             }

@@ -394,8 +394,8 @@ impl Mission {
                     Some(p) if s.0 > p.0 => {
                         let a = (t - p.0).as_secs_f64() / (s.0 - p.0).as_secs_f64();
                         let mut q = [0.0; 6];
-                        for j in 0..6 {
-                            q[j] = p.1[j] + (s.1[j] - p.1[j]) * a;
+                        for (j, qj) in q.iter_mut().enumerate() {
+                            *qj = p.1[j] + (s.1[j] - p.1[j]) * a;
                         }
                         q
                     }
@@ -1511,6 +1511,7 @@ impl Mission {
         self.enter(now, io, Phase::Segment, Note::None);
     }
 
+    #[allow(clippy::wrong_self_convention)] // a mission step ("go to travel pose"), not a conversion
     fn to_travel(&mut self, now: Duration, io: &mut Io) {
         let q = self.p.q_travel;
         if self.command_move(now, io, q, self.p.move_speed_frac) {

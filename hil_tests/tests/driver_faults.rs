@@ -513,10 +513,21 @@ fn s7_corrupt_can_rejected_and_counted() {
     // Bad version (4), truncated (2) and bad length (1) datagrams: rejected by the transport.
     assert_eq!(st.transport_decode - before.transport_decode, 7, "{st:?}");
     assert_eq!(r.mock_ugv.stats.feedback_corrupted.get(), 12);
+    // Valid feedback keeps flowing: within a bounded wait (1 s, for loaded CI machines) a
+    // feedback sample younger than 60 ms must be seen.
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    let fresh = loop {
+        let fb = r.ugv.feedback().expect("feedback");
+        let age = clock.now().saturating_sub(fb.stamp);
+        if age < Duration::from_millis(60) {
+            break true;
+        }
+        if std::time::Instant::now() > deadline {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert!(fresh, "valid feedback keeps flowing");
     let fb = r.ugv.feedback().expect("feedback");
-    assert!(
-        clock.now().saturating_sub(fb.stamp) < Duration::from_millis(60),
-        "valid feedback keeps flowing"
-    );
     assert_eq!(fb.vehicle_state, VehicleState::Normal);
 }

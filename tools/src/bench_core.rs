@@ -112,21 +112,7 @@ fn threads(requested: usize) -> usize {
 
 /// The issue-2 benchmark plant.
 pub fn bench_plant(points: usize, noise_m: f64, seed: u64) -> Cloud {
-    let params = SynthPlantParams {
-        height_m: 1.5,
-        stem_radius_m: 0.006,
-        n_nodes: 20,
-        first_node_z_m: 0.2,
-        last_node_z_m: 1.4,
-        petiole_length_m: 0.12,
-        petiole_radius_m: 0.003,
-        leaf_radius_m: 0.07,
-        points,
-        noise_m,
-        color: false,
-        ..SynthPlantParams::default()
-    };
-    SynthPlant::generate(&params, seed).cloud
+    SynthPlant::generate(&SynthPlantParams::issue2_benchmark(points, noise_m), seed).cloud
 }
 
 /// The issue's "2 deg / 1 cm" motion (tilted axis, oblique direction).

@@ -52,6 +52,27 @@ pub struct SynthPlantParams {
     pub color: bool,
 }
 
+impl SynthPlantParams {
+    /// The benchmark plant of issue 2 §5 (1.5 m stem, 20 nodes with petioles and leaves, no
+    /// colour), shared by the core tests, the criterion benches and `phenotool bench`.
+    pub fn issue2_benchmark(points: usize, noise_m: f64) -> Self {
+        SynthPlantParams {
+            height_m: 1.5,
+            stem_radius_m: 0.006,
+            n_nodes: 20,
+            first_node_z_m: 0.2,
+            last_node_z_m: 1.4,
+            petiole_length_m: 0.12,
+            petiole_radius_m: 0.003,
+            leaf_radius_m: 0.07,
+            points,
+            noise_m,
+            color: false,
+            ..SynthPlantParams::default()
+        }
+    }
+}
+
 impl Default for SynthPlantParams {
     fn default() -> Self {
         SynthPlantParams {

@@ -8,14 +8,15 @@
 pub mod calibrate;
 pub mod camera_thread;
 pub mod config;
+pub mod console;
 pub mod exec;
 pub mod flightlog;
-pub mod logger;
+pub mod loopback_rig;
 pub mod mission;
-pub mod outputs;
 pub mod planner_thread;
 pub mod pool;
 pub mod queues;
+pub mod replay;
 pub mod report;
 pub mod rig;
 pub mod rt_loop;

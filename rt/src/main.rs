@@ -36,8 +36,17 @@ enum Cmd {
     },
     /// Validate a config file: every violation as `key = value: rule`.
     CheckConfig { file: PathBuf },
-    /// Read a flight log and summarise it (record counts, phases, plants).
-    Replay { log: PathBuf },
+    /// Rebuild a run's report from its flight log; for a simulated virtual-clock run also re-run
+    /// the mission from the logged config and check every plant result is reproduced.
+    Replay {
+        log: PathBuf,
+        /// Where the rebuilt report goes (default: `<log folder>/replay`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Only rebuild the report, do not re-run the mission.
+        #[arg(long)]
+        no_rerun: bool,
+    },
     /// Calibration tools.
     Calibrate {
         #[command(subcommand)]
@@ -82,7 +91,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Cmd::Replay { log } => cmd_replay(log),
+        Cmd::Replay { log, out, no_rerun } => cmd_replay(log, out, !no_rerun),
         Cmd::Calibrate {
             what: CalibrateCmd::HandEye { samples },
         } => match rt::calibrate::hand_eye_file(&samples) {
@@ -163,21 +172,26 @@ fn cmd_run(
             let _ = std::io::Write::flush(&mut std::io::stdout());
         }
     });
-    let req = rt::run::RunRequest {
-        cfg: cfg.clone(),
-        out_dir: dir.clone(),
-        rt_hook: None,
-    };
+    let req = rt::run::RunRequest::new(cfg.clone(), dir.clone());
     match rt::run::run(req, on_line) {
         Ok(res) => {
             if tty {
                 println!();
             }
             println!("{}", res.rt_setup);
-            match rt::outputs::write_outputs(&cfg, &dir, &res) {
-                Ok(summary) => println!("{summary}"),
-                Err(e) => eprintln!("writing outputs: {e}"),
+            for e in &res.files.figure_errors {
+                eprintln!("figure not written: {e}");
             }
+            println!(
+                "{}",
+                rt::console::summary_line(&res.report, &res.files.json)
+            );
+            println!(
+                "flight log {} ({} records, {} bytes)",
+                res.log_path.display(),
+                res.log.records,
+                res.log.bytes
+            );
             ExitCode::SUCCESS
         }
         Err(e) => {
@@ -187,15 +201,53 @@ fn cmd_run(
     }
 }
 
-fn cmd_replay(log: PathBuf) -> ExitCode {
-    let bytes = match std::fs::read(&log) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("{}: {e}", log.display());
-            return ExitCode::from(2);
+fn cmd_replay(log: PathBuf, out: Option<PathBuf>, rerun: bool) -> ExitCode {
+    let out = out.unwrap_or_else(|| {
+        log.parent()
+            .map_or_else(|| PathBuf::from("replay"), |p| p.join("replay"))
+    });
+    match rt::replay::replay(&log, &out, rerun) {
+        Ok(o) => {
+            let l = &o.logged;
+            println!(
+                "{}: {} records ({} telemetry), {} plants, ended: {}{}",
+                log.display(),
+                l.records,
+                l.telemetry,
+                l.plants.len(),
+                l.ended.as_deref().unwrap_or("killed (no summary record)"),
+                if l.truncated { ", truncated tail" } else { "" }
+            );
+            for e in &l.read_errors {
+                println!("  read: {e}");
+            }
+            println!(
+                "report rebuilt from the log: {}",
+                o.report_dir.join("report.json").display()
+            );
+            match o.rerun {
+                Some((same, n)) => {
+                    println!("re-run from the logged config: {same}/{n} plants reproduced exactly");
+                    for m in &o.mismatches {
+                        println!("  {m}");
+                    }
+                    if o.mismatches.is_empty() {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::FAILURE
+                    }
+                }
+                None => {
+                    if rerun {
+                        println!("not re-run: only simulated virtual-clock runs are re-run (the log holds no camera frames)");
+                    }
+                    ExitCode::SUCCESS
+                }
+            }
         }
-    };
-    let recs = rt::logger::read_log(&bytes);
-    println!("{}", rt::outputs::log_summary(&recs));
-    ExitCode::SUCCESS
+        Err(e) => {
+            eprintln!("phenobot replay: {e}");
+            ExitCode::from(2)
+        }
+    }
 }

@@ -92,6 +92,8 @@ pub struct PlannerWorker {
     ws: Option<Workspace>,
     filtered: Cloud,
     reports: Option<Sender<PlantRecord>>,
+    /// Writes each finished plant's report into the flight log (see [`PlannerWorker::with_plant_log`]).
+    plant_log: Option<(crate::flightlog::LogHandle, crate::report::ReportContext)>,
 }
 
 fn status_of(s: &Status) -> JobStatus {
@@ -106,7 +108,21 @@ impl PlannerWorker {
             ws: None,
             filtered: Cloud::new(Channels::ALL),
             reports,
+            plant_log: None,
         }
+    }
+
+    /// Also log every finished plant as a [`crate::flightlog::Record::Plant`]. It is placed in
+    /// the log just after the tick that closed the plant (`summary.ended` + 1 ns): on the
+    /// virtual clock this thread answers before that tick's successor runs, so the position is
+    /// deterministic; a kill after it leaves the plant's complete report in the log.
+    pub fn with_plant_log(
+        mut self,
+        log: crate::flightlog::LogHandle,
+        ctx: crate::report::ReportContext,
+    ) -> Self {
+        self.plant_log = Some((log, ctx));
+        self
     }
 
     fn ik_camera(&self, t_b_c: &Isometry3<f64>, seed: &Joints) -> Option<Joints> {
@@ -461,6 +477,13 @@ impl PlannerWorker {
             self.s.write_clouds,
             self.s.ground_truth_labels,
         );
+        if let Some((log, ctx)) = &self.plant_log {
+            let at = summary.ended + Duration::from_nanos(1);
+            log.log_at(
+                at,
+                crate::flightlog::Record::Plant(Box::new(ctx.plant_report(&rec))),
+            );
+        }
         if let Some(tx) = &self.reports {
             let _ = tx.send(rec);
         }

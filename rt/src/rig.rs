@@ -2,7 +2,8 @@
 //! and the camera thread talk to. `sim` builds the simulated greenhouse row of `hal::sim` (issue
 //! 5); its marker registry comes from the simulated world (the boards it mounted), and its frames
 //! carry per-point ground-truth organ labels in the label channel (evaluation only).
-//! `real` / `loopback` are wired by the driver / hil issues (not yet: a typed error says so).
+//! `loopback` ([`crate::loopback_rig`]) puts the real drivers between the mission and mock
+//! peers that move the same simulated world; `real` is not wired yet (a typed error says so).
 
 use crate::camera_thread::FrameSource;
 use crate::mission::params::{RegistryEntry, MAX_MARKERS};
@@ -23,6 +24,8 @@ pub enum RigError {
     NotWired(&'static str),
     #[error("the simulated world has no plant on the aisle side")]
     NoPlants,
+    #[error("loopback rig: {0}")]
+    Loopback(String),
 }
 
 /// Ground truth of one simulated plant (for the report's comparison).
@@ -48,6 +51,35 @@ pub struct Rig {
     pub t_f_c: Isometry3<f64>,
     pub truth: Vec<PlantTruthSummary>,
     pub frame_points: usize,
+    /// Driver counter sources (logged as `DriverCounters` records).
+    pub counters: Vec<CounterSource>,
+    /// Things that must outlive the run (the in-process mock peers of `hal = "loopback"`).
+    pub guards: Vec<Box<dyn Send>>,
+}
+
+/// A named driver whose cumulative counters can be read from any thread.
+pub struct CounterSource {
+    pub driver: String,
+    pub read: Box<dyn Fn() -> Vec<(String, u64)> + Send>,
+}
+
+impl std::fmt::Debug for CounterSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CounterSource")
+            .field("driver", &self.driver)
+            .finish()
+    }
+}
+
+/// `(name, value)` pairs of a flat, serialisable counter snapshot.
+pub fn counter_pairs(stats: &impl serde::Serialize) -> Vec<(String, u64)> {
+    match serde_json::to_value(stats) {
+        Ok(serde_json::Value::Object(m)) => m
+            .into_iter()
+            .filter_map(|(k, v)| v.as_u64().map(|n| (k, n)))
+            .collect(),
+        _ => Vec::new(),
+    }
 }
 
 /// The simulated camera as a frame source that also writes ground-truth labels/instances.
@@ -81,8 +113,18 @@ impl FrameSource for SimCameraSource {
 
 /// Builds the simulated rig from the hal sim config and a seed.
 pub fn sim_rig(sim: &hal::sim::SimConfig, seed: u64, max_plants: usize) -> Result<Rig, RigError> {
-    let world = Arc::new(SimWorld::new(&sim.world, &sim.plant, seed));
     let shared = Arc::new(SimShared::new(sim.arm.q_start_rad, sim.ugv.start_xy_yaw));
+    sim_rig_on(sim, seed, max_plants, shared)
+}
+
+/// [`sim_rig`] around a given [`SimShared`] (the loopback rig lets the mock peers move it).
+pub fn sim_rig_on(
+    sim: &hal::sim::SimConfig,
+    seed: u64,
+    max_plants: usize,
+    shared: Arc<SimShared>,
+) -> Result<Rig, RigError> {
+    let world = Arc::new(SimWorld::new(&sim.world, &sim.plant, seed));
     let mount = CameraMount::from_config(sim);
     let arm = SimArm::new(shared.clone(), &sim.arm);
     let ugv = SimUgv::new(shared.clone(), &sim.ugv);
@@ -147,5 +189,7 @@ pub fn sim_rig(sim: &hal::sim::SimConfig, seed: u64, max_plants: usize) -> Resul
         t_f_c: mount.t_f_c_nominal,
         truth,
         frame_points,
+        counters: Vec::new(),
+        guards: Vec::new(),
     })
 }

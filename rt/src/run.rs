@@ -3,14 +3,23 @@
 
 use crate::camera_thread::spawn_camera;
 use crate::config::{ClockKind, Config, HalKind};
+use crate::console::console_line;
 use crate::exec::os::{self, RtRequest, RtSetupReport};
-use crate::exec::{Executor, SkipPolicy, TickStats};
-use crate::logger::{spawn_logger, LoggerStats};
+use crate::exec::{Executor, Histogram, SkipPolicy, TickStats};
+use crate::flightlog::{
+    DriverCounters, FlightLogOptions, FlightLogger, HistogramRecord, LogError, LogStats, Record,
+    RunInfo, RunSummary, TelemetryObserver, TickHistograms,
+};
+use crate::loopback_rig::{loopback_rig, LoopbackFaults};
 use crate::mission::{Mission, MissionCounters};
 use crate::planner_thread::record::PlantRecord;
 use crate::planner_thread::{spawn_planner, PlannerWorker};
 use crate::pool::CloudPool;
-use crate::queues::Links;
+use crate::queues::{Links, PlantStatus};
+use crate::report::{
+    write_report, AccuracySummary, ReportContext, ReportError, ReportFiles, RunReport,
+    TimingReport, Truth,
+};
 use crate::rig::{sim_rig, PlantTruthSummary, RigError};
 use crate::rt_loop::RtLoop;
 use crate::setup;
@@ -18,10 +27,11 @@ use crate::telemetry::Telemetry;
 use crossbeam::queue::ArrayQueue;
 use hal::{Clock, RealClock, VirtualClock};
 use planner::Channels;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Why a run could not start or finish.
 #[derive(Debug, thiserror::Error)]
@@ -32,6 +42,10 @@ pub enum RunError {
     VirtualNeedsSim,
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error(transparent)]
+    Report(#[from] ReportError),
     #[error("a worker thread panicked: {0}")]
     Thread(&'static str),
 }
@@ -46,18 +60,37 @@ pub struct RunRequest {
     /// The run folder (created).
     pub out_dir: PathBuf,
     pub rt_hook: Option<RtHook>,
+    /// Scripted peer faults for `hal = "loopback"` (HIL scenarios).
+    pub loopback_faults: LoopbackFaults,
 }
 
-/// What a run produced.
+impl RunRequest {
+    pub fn new(cfg: Config, out_dir: impl Into<PathBuf>) -> Self {
+        RunRequest {
+            cfg,
+            out_dir: out_dir.into(),
+            rt_hook: None,
+            loopback_faults: LoopbackFaults::default(),
+        }
+    }
+}
+
+/// What a run produced (the report files are already written into the run folder).
 #[derive(Debug)]
 pub struct RunResult {
+    /// The planner thread's per-plant records, by plant index.
     pub records: Vec<PlantRecord>,
+    /// `report.json` as written.
+    pub report: RunReport,
+    pub files: ReportFiles,
+    /// Whole-run tick histograms (also the last-but-one flight-log record).
+    pub ticks: TickHistograms,
     pub truth: Vec<PlantTruthSummary>,
     pub plant_names: Vec<String>,
     pub stats: TickStats,
     pub counters: MissionCounters,
     pub rt_setup: RtSetupReport,
-    pub log: LoggerStats,
+    pub log: LogStats,
     pub log_path: PathBuf,
     pub mission_s: f64,
     pub wall_s: f64,
@@ -74,13 +107,70 @@ fn skip_policy(cfg: &Config) -> SkipPolicy {
     }
 }
 
-/// Runs one mission; `on_line` gets the console lines (phase changes) from the logger thread.
+fn hal_name(h: HalKind) -> &'static str {
+    match h {
+        HalKind::Sim => "sim",
+        HalKind::Real => "real",
+        HalKind::Loopback => "loopback",
+    }
+}
+
+/// The console observer: phase lines to `on_line`.
+fn observer(mut on_line: Box<dyn FnMut(&str) + Send>) -> TelemetryObserver {
+    let mut last_group = None;
+    Box::new(move |t: &Telemetry| {
+        if let Some(line) = console_line(t, &mut last_group) {
+            on_line(&line);
+        }
+    })
+}
+
+/// Every counted fault of the run, by name (the `faults` of the summary and the report).
+fn fault_counts(
+    c: &MissionCounters,
+    links: &Links,
+    pool: &CloudPool,
+    st: &TickStats,
+) -> BTreeMap<String, u64> {
+    let mut f = BTreeMap::new();
+    f.insert("telemetry_dropped".to_string(), c.telemetry_dropped);
+    f.insert("safety_refusals".to_string(), c.safety_refusals);
+    f.insert("watchdog_trips".to_string(), c.watchdog_trips);
+    f.insert(
+        "job_queue_full".to_string(),
+        c.job_queue_full
+            .max(links.jobs_full.load(Ordering::Relaxed)),
+    );
+    f.insert(
+        "capture_queue_full".to_string(),
+        c.capture_queue_full
+            .max(links.captures_full.load(Ordering::Relaxed)),
+    );
+    f.insert("capture_failures".to_string(), c.capture_failures);
+    f.insert("stale_results".to_string(), c.stale_results);
+    f.insert("pool_exhausted".to_string(), pool.exhaustion_count());
+    f.insert("tick_overruns".to_string(), st.overruns);
+    f.insert("ticks_skipped".to_string(), st.skipped_ticks);
+    f
+}
+
+/// Runs one mission and writes its outputs (flight log, `report.json`, `report.md`, figures,
+/// clouds) into `req.out_dir`; `on_line` gets the console lines (phase changes).
 pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunResult, RunError> {
     let cfg = req.cfg;
     let t_wall = Instant::now();
     std::fs::create_dir_all(&req.out_dir)?;
     let virtual_clock = cfg.clock == ClockKind::Virtual;
-    let rig = match cfg.hal {
+    if virtual_clock && cfg.hal != HalKind::Sim {
+        return Err(RunError::VirtualNeedsSim);
+    }
+    // One clock for the mission, the drivers' timestamps and the watchdog ages.
+    let clock: Arc<dyn Clock> = if virtual_clock {
+        Arc::new(VirtualClock::new())
+    } else {
+        Arc::new(RealClock::new())
+    };
+    let mut rig = match cfg.hal {
         HalKind::Sim => {
             let max = if cfg.mission.max_plants > 0 {
                 cfg.mission.max_plants as usize
@@ -90,11 +180,8 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             sim_rig(&setup::hal_sim_config(&cfg), cfg.sim.seed, max)?
         }
         HalKind::Real => return Err(RigError::NotWired("real").into()),
-        HalKind::Loopback => return Err(RigError::NotWired("loopback").into()),
+        HalKind::Loopback => loopback_rig(&cfg, clock.clone(), req.loopback_faults)?,
     };
-    if virtual_clock && cfg.hal != HalKind::Sim {
-        return Err(RunError::VirtualNeedsSim);
-    }
     let t_f_c = rig.t_f_c;
     let params = setup::mission_params(&cfg, rig.registry.clone(), t_f_c);
     let env = setup::envelope(&cfg, t_f_c);
@@ -104,9 +191,27 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         t_f_c,
         Some(req.out_dir.clone()),
         virtual_clock,
-        cfg.hal == HalKind::Sim,
+        // Simulated frames (sim, and the loopback rig's camera) carry ground-truth labels.
+        matches!(cfg.hal, HalKind::Sim | HalKind::Loopback),
     );
     let ik = setup::ik_solver(&cfg);
+    let ctx = ReportContext {
+        names: rig.plant_names.clone(),
+        truth: rig
+            .truth
+            .iter()
+            .map(|t| {
+                (
+                    t.marker_id,
+                    Truth {
+                        height_m: t.height_m,
+                        nodes: t.nodes as u32,
+                        leaf_count: t.leaf_count as u32,
+                    },
+                )
+            })
+            .collect(),
+    };
 
     // Everything preallocated here.
     let frame_points = (cfg.pools.frame_capacity_points as usize).max(1);
@@ -117,22 +222,23 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     ));
     let links = Arc::new(Links::new(cfg.pools.job_queue as usize, 2));
     let telemetry = Arc::new(ArrayQueue::<Telemetry>::new(
-        (cfg.logging_queue_len()).max(64),
+        (cfg.pools.log_queue as usize).max(64),
     ));
     let (tx, rx) = std::sync::mpsc::channel::<PlantRecord>();
 
     let log_path = req.out_dir.join(&cfg.logging.file_name);
-    let config_toml = cfg.to_toml_string().unwrap_or_default();
-    let logger = spawn_logger(
-        log_path.clone(),
-        config_toml,
+    let log = FlightLogger::spawn_observed(
+        &log_path,
         telemetry.clone(),
-        links.clone(),
-        on_line,
+        FlightLogOptions::from_config(&cfg.logging),
+        Some(observer(on_line)),
     )?;
+    log.log(Record::EffectiveConfig(
+        cfg.to_toml_string().unwrap_or_default(),
+    ));
     let camera = spawn_camera(rig.camera, links.clone(), pool.clone())?;
     let planner = spawn_planner(
-        PlannerWorker::new(settings, ik, Some(tx)),
+        PlannerWorker::new(settings, ik, Some(tx)).with_plant_log(log.handle(), ctx.clone()),
         links.clone(),
         pool.clone(),
         cfg.executor.rt.planner_nice,
@@ -148,21 +254,35 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         cpu: cfg.executor.rt.rt_cpus.first().copied(),
     };
     let rate = cfg.executor.rate_hz;
+    let baseline_ticks = if virtual_clock {
+        0
+    } else {
+        u64::from(cfg.executor.bare_sleep_baseline_ticks)
+    };
     let policy = skip_policy(&cfg);
     let hook = req.rt_hook;
     let (mut arm, mut ugv, mut det) = (rig.arm, rig.ugv, rig.detector);
     let links_rt = links.clone();
     let pool_rt = pool.clone();
     let tel_rt = telemetry.clone();
+    let clock_rt = clock.clone();
+    // The rt thread reports its OS set-up, then waits for `go` (the RunInfo record is logged in
+    // between, so it precedes every telemetry record).
+    let (setup_tx, setup_rx) = std::sync::mpsc::channel::<RtSetupReport>();
+    let (go_tx, go_rx) = std::sync::mpsc::channel::<()>();
     let rt = std::thread::Builder::new()
         .name("rt".into())
         .spawn(move || {
             let setup_report = os::apply(&rt_req);
-            let clock: Box<dyn Clock> = if virtual_clock {
-                Box::new(VirtualClock::new())
-            } else {
-                Box::new(RealClock::new())
-            };
+            let _ = setup_tx.send(setup_report);
+            let _ = go_rx.recv();
+            let clock = clock_rt;
+            // Lateness baseline: a bare absolute-deadline sleep loop on this thread, with the
+            // same priority and CPU, before the mission (real clock only).
+            let bare = (baseline_ticks > 0).then(|| {
+                crate::exec::bare_sleep_lateness(&*clock, f64::from(rate), baseline_ticks)
+            });
+            let t_start = clock.now();
             let mut ex = Executor::new(&*clock, f64::from(rate), policy);
             let mut body = RtLoop {
                 mission: Mission::new(params, env, wd, virtual_clock),
@@ -175,7 +295,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                 virtual_clock,
             };
             let _ = tel_rt.push(Telemetry::Phase {
-                t: clock.now(),
+                t: t_start,
                 plant: None,
                 marker_id: None,
                 phase: crate::mission::phase::Phase::Init,
@@ -190,39 +310,130 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             }
             let counters = body.mission.counters;
             let mission_s = clock.now().as_secs_f64();
-            (ex.stats, counters, setup_report, mission_s)
+            (ex.stats, counters, mission_s, bare)
         })?;
-    let (stats, counters, rt_setup, mission_s) = rt.join().map_err(|_| RunError::Thread("rt"))?;
-    if !virtual_clock {
-        let _ = telemetry.push(Telemetry::Ticks {
-            t: std::time::Duration::from_secs_f64(mission_s),
-            ticks: stats.ticks,
-            overruns: stats.overruns,
-            skipped: stats.skipped_ticks,
-            work_p99_ns: stats.work.percentile_ns(0.99),
-            work_max_ns: stats.work.max_ns(),
-            late_p99_ns: stats.lateness.percentile_ns(0.99),
-            late_max_ns: stats.lateness.max_ns(),
-        });
+    let rt_setup = setup_rx.recv().map_err(|_| RunError::Thread("rt"))?;
+    log.log(Record::RunInfo(RunInfo {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        hal: hal_name(cfg.hal).to_string(),
+        clock: if virtual_clock { "virtual" } else { "real" }.to_string(),
+        seed: (cfg.hal == HalKind::Sim).then_some(cfg.sim.seed),
+        rate_hz: rate,
+        rt_setup: vec![
+            format!("SCHED_FIFO {}", rt_setup.fifo),
+            format!("mlockall {}", rt_setup.mlockall),
+            format!("CPU affinity {}", rt_setup.affinity),
+        ],
+        started_unix_ms: (!virtual_clock).then(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_millis() as u64)
+                .unwrap_or(0)
+        }),
+    }));
+    let _ = go_tx.send(());
+    // Driver counters into the log once a second while the mission runs (real clock only:
+    // a simulated rig has no drivers).
+    let log_counters = |t: Duration| {
+        for c in &rig.counters {
+            log.log_at(
+                t,
+                Record::DriverCounters(DriverCounters {
+                    t,
+                    driver: c.driver.clone(),
+                    counters: (c.read)(),
+                }),
+            );
+        }
+    };
+    let mut next_counters = Duration::from_secs(1);
+    while !rt.is_finished() {
+        std::thread::sleep(Duration::from_millis(20));
+        let now = clock.now();
+        if !rig.counters.is_empty() && !virtual_clock && now >= next_counters {
+            log_counters(now);
+            next_counters = now + Duration::from_secs(1);
+        }
     }
+    let (stats, counters, mission_s, bare) = rt.join().map_err(|_| RunError::Thread("rt"))?;
     // Let the workers finish what is queued (FinishPlant of the last plant), then stop them.
     while links.planner_in_flight.load(Ordering::Acquire) != 0 {
-        std::thread::sleep(std::time::Duration::from_millis(1));
+        std::thread::sleep(Duration::from_millis(1));
     }
     links.shutdown.store(true, Ordering::Release);
     planner.join().map_err(|_| RunError::Thread("planner"))?;
     camera.join().map_err(|_| RunError::Thread("camera"))?;
-    let log = logger.join().map_err(|_| RunError::Thread("logger"))?;
     let mut records: Vec<PlantRecord> = rx.try_iter().collect();
     records.sort_by_key(|r| r.plant);
+
+    let ticks = tick_histograms(rate, &stats, bare.as_ref());
+    let faults = fault_counts(&counters, &links, &pool, &stats);
+    let plants_done = records
+        .iter()
+        .filter(|r| r.status == PlantStatus::Done)
+        .count() as u32;
+    let ended = if records.iter().any(|r| r.status == PlantStatus::Aborted) {
+        "aborted"
+    } else {
+        "end_of_row"
+    };
+    let t_end = Duration::from_secs_f64(mission_s);
+    log_counters(t_end);
+    // Wall-clock figures are not deterministic: on the virtual clock the log gets the tick
+    // counts only (the report keeps the measured histograms), so logs stay byte-identical.
+    let logged_ticks = if virtual_clock {
+        TickHistograms {
+            lateness: HistogramRecord::default(),
+            work: HistogramRecord::default(),
+            ..ticks.clone()
+        }
+    } else {
+        ticks.clone()
+    };
+    log.log_at(t_end, Record::TickHistograms(logged_ticks));
+    log.log_at(
+        t_end,
+        Record::Summary(RunSummary {
+            t: t_end,
+            plants: records.len() as u32,
+            plants_done,
+            ticks: stats.ticks,
+            overruns: stats.overruns,
+            skipped: stats.skipped_ticks,
+            telemetry_dropped: counters.telemetry_dropped,
+            faults: faults.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            ended: ended.to_string(),
+            wall_s: (!virtual_clock).then(|| t_wall.elapsed().as_secs_f64()),
+        }),
+    );
+    let log_stats = log.finish()?;
+    // The drivers stopped with the rt thread; now the mock peers may go.
+    drop(std::mem::take(&mut rig.guards));
+
+    let plants: Vec<_> = records.iter().map(|r| ctx.plant_report(r)).collect();
+    let report = RunReport {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        hal: hal_name(cfg.hal).to_string(),
+        clock: if virtual_clock { "virtual" } else { "real" }.to_string(),
+        seed: (cfg.hal == HalKind::Sim).then_some(cfg.sim.seed),
+        accuracy: AccuracySummary::compute(&plants, cfg.planner.sea.eta_sp_th),
+        timing: Some(TimingReport::from_histograms(&ticks)),
+        plants,
+        faults,
+        ended: ended.to_string(),
+    };
+    let files = write_report(&req.out_dir, &report, Some(&ticks), cfg.output.figures)?;
     Ok(RunResult {
         records,
+        report,
+        files,
+        ticks,
         truth: rig.truth,
         plant_names: rig.plant_names,
         stats,
         counters,
         rt_setup,
-        log,
+        log: log_stats,
         log_path,
         mission_s,
         wall_s: t_wall.elapsed().as_secs_f64(),
@@ -230,6 +441,19 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         virtual_clock,
         rate_hz: rate,
     })
+}
+
+/// The flight log's tick histograms of a run.
+fn tick_histograms(rate_hz: u32, st: &TickStats, bare: Option<&Histogram>) -> TickHistograms {
+    TickHistograms {
+        rate_hz,
+        ticks: st.ticks,
+        overruns: st.overruns,
+        skipped: st.skipped_ticks,
+        lateness: HistogramRecord::from_exec(&st.lateness),
+        work: HistogramRecord::from_exec(&st.work),
+        bare_sleep: bare.map(HistogramRecord::from_exec),
+    }
 }
 
 /// Run folder name for a config (`output.dir[/run-<seed>-<n>]`).
@@ -244,15 +468,5 @@ pub fn run_dir(cfg: &Config, out: Option<&Path>) -> PathBuf {
             cfg.output.dir.join(format!("run-{t}-seed{}", cfg.sim.seed))
         }
         None => cfg.output.dir.clone(),
-    }
-}
-
-trait LogQueueLen {
-    fn logging_queue_len(&self) -> usize;
-}
-
-impl LogQueueLen for Config {
-    fn logging_queue_len(&self) -> usize {
-        self.pools.log_queue as usize
     }
 }

@@ -10,9 +10,15 @@ fn small_simulated_row_phenotypes_every_plant() {
     let cfg = common::test_config(3, 3);
     let dir = common::out_dir("row");
     let res = common::run_quiet(cfg.clone(), dir.clone(), None);
-    let summary = rt::outputs::write_outputs(&cfg, &dir, &res).unwrap();
-    eprintln!("{summary}");
-    let acc = rt::outputs::accuracy(&res);
+    eprintln!(
+        "{}",
+        rt::console::summary_line(&res.report, &res.files.json)
+    );
+    let acc = res
+        .report
+        .accuracy
+        .clone()
+        .expect("simulated plants have truth");
     eprintln!("{acc:#?}");
     for r in &res.records {
         eprintln!(
@@ -42,6 +48,13 @@ fn small_simulated_row_phenotypes_every_plant() {
         res.records.iter().map(|r| r.status).collect::<Vec<_>>()
     );
     assert!(dir.join("report.json").exists());
-    let med = acc.median_height_err_m.expect("heights measured");
+    assert!(
+        res.files.figure_errors.is_empty(),
+        "{:?}",
+        res.files.figure_errors
+    );
+    assert!(dir.join("report.md").exists());
+    assert!(dir.join("stage1_heights.png").exists());
+    let med = acc.median_height_error_m.expect("heights measured");
     assert!(med <= 0.02, "median height error {med} m");
 }

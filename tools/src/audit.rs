@@ -118,6 +118,8 @@ pub struct PhaseAudit {
 /// The whole audit.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct AuditReport {
+    /// `virtual` / `real` (from the log's RunInfo).
+    pub clock: String,
     pub records: u64,
     pub truncated_tail: bool,
     pub corrupt_stretches: u64,
@@ -170,6 +172,7 @@ pub fn audit(
     };
     for r in records {
         match r {
+            Record::RunInfo(i) => a.clock = i.clock.clone(),
             Record::TickHistograms(h) => hists = Some(h),
             Record::Telemetry(t) => {
                 last_t = last_t.max(rt::flightlog::telemetry_time(t));
@@ -422,7 +425,21 @@ pub fn render(a: &AuditReport) -> String {
         let _ = writeln!(s, "  work      {}", fmt_p(&t.work));
         if let Some(b) = &t.bare_sleep_lateness {
             let _ = writeln!(s, "  bare sleep lateness {}", fmt_p(b));
+            if b.p99_us > 0.0 {
+                let _ = writeln!(
+                    s,
+                    "  lateness p99 / bare-sleep p99 = {:.2} (issue 6 target <= 2)",
+                    t.lateness.p99_us / b.p99_us
+                );
+            }
         }
+    }
+    if a.clock == "virtual" {
+        let _ = writeln!(
+            s,
+            "  (virtual clock: wall-clock tick and job times are kept out of the log so it is \
+             deterministic; report.json has the measured tick timing)"
+        );
     }
     if !a.jobs.is_empty() {
         let _ = writeln!(s, "planner jobs (wall time; budget ms / quanta):");

@@ -80,6 +80,10 @@ pub struct ExecutorConfig {
     pub deadline_miss_us: u32,
     /// Period of the tick timing summaries written to the flight log.
     pub summary_period_ms: u32,
+    /// Real clock only: ticks of a bare absolute-deadline sleep loop measured on the rt thread
+    /// (same priority / CPU) before the mission, the lateness baseline of the timing audit
+    /// (issue 6 "tick lateness p99 within 2x of a bare sleep loop"). 0 = skip.
+    pub bare_sleep_baseline_ticks: u32,
     pub rt: RtOptions,
     pub virtual_costs: VirtualCosts,
 }
@@ -116,6 +120,7 @@ impl Default for ExecutorConfig {
             tick_work_budget_us: 50,
             deadline_miss_us: 1000,
             summary_period_ms: 1000,
+            bare_sleep_baseline_ticks: 1000,
             rt: RtOptions::default(),
             virtual_costs: VirtualCosts::default(),
         }
@@ -343,6 +348,12 @@ impl ExecutorConfig {
         );
         v.range("deadline_miss_us", self.deadline_miss_us, 1, 10_000_000);
         v.range("summary_period_ms", self.summary_period_ms, 10, 3_600_000);
+        v.range(
+            "bare_sleep_baseline_ticks",
+            self.bare_sleep_baseline_ticks,
+            0,
+            1_000_000,
+        );
         let period_us = 1_000_000 / self.rate_hz.max(1);
         if self.tick_work_budget_us > period_us {
             v.fail(

@@ -32,7 +32,7 @@ pub use record::{
     telemetry_time, DriverCounters, HistogramRecord, Level, Record, RunInfo, RunSummary,
     TextRecord, TickHistograms,
 };
-pub use writer::{FlightLogOptions, FlightLogger, LogHandle, LogStats};
+pub use writer::{FlightLogOptions, FlightLogger, LogHandle, LogStats, TelemetryObserver};
 
 use std::path::{Path, PathBuf};
 

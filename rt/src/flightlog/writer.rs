@@ -88,6 +88,9 @@ struct Shared {
     bytes_written: AtomicU64,
 }
 
+/// Called on the logger thread for every telemetry record (see [`FlightLogger::spawn_observed`]).
+pub type TelemetryObserver = Box<dyn FnMut(&Telemetry) + Send>;
+
 /// Cloneable, `Send` sender for non-rt threads.
 #[derive(Clone)]
 pub struct LogHandle {
@@ -136,6 +139,18 @@ impl FlightLogger {
         telemetry: Arc<ArrayQueue<Telemetry>>,
         opts: FlightLogOptions,
     ) -> Result<FlightLogger, LogError> {
+        Self::spawn_observed(path, telemetry, opts, None)
+    }
+
+    /// [`FlightLogger::spawn`] with an observer called on the logger thread for every telemetry
+    /// record, in file order, before it is written (`phenobot run` prints its phase lines
+    /// from here; the rt thread never formats text).
+    pub fn spawn_observed(
+        path: impl AsRef<Path>,
+        telemetry: Arc<ArrayQueue<Telemetry>>,
+        opts: FlightLogOptions,
+        observer: Option<TelemetryObserver>,
+    ) -> Result<FlightLogger, LogError> {
         let path = path.as_ref().to_path_buf();
         let mut file = File::create(&path).map_err(|e| LogError::io(&path, e))?;
         file.write_all(&MAGIC).map_err(|e| LogError::io(&path, e))?;
@@ -162,6 +177,7 @@ impl FlightLogger {
                     dirty: false,
                     opts,
                     shared: sh,
+                    observer,
                 };
                 w.run(&telemetry, &rx)
             })
@@ -228,6 +244,7 @@ struct Worker {
     dirty: bool,
     opts: FlightLogOptions,
     shared: Arc<Shared>,
+    observer: Option<TelemetryObserver>,
 }
 
 impl Worker {
@@ -248,6 +265,9 @@ impl Worker {
                 while self.pending.front().is_some_and(|(pt, _)| *pt <= tt) {
                     let (_, r) = self.pending.pop_front().unwrap_or_else(|| unreachable!());
                     self.write(&r);
+                }
+                if let Some(obs) = &mut self.observer {
+                    obs(&t);
                 }
                 self.write(&Record::Telemetry(t));
                 self.stats.telemetry += 1;

@@ -45,6 +45,10 @@ pub struct Io<'a> {
 }
 
 /// Counted events of the run (reported at the end).
+/// Period at which the cruise command is re-sent while driving (well inside the UGV link's
+/// command-refresh watchdog and the vehicle's 500 ms timeout).
+pub const DRIVE_REFRESH: Duration = Duration::from_millis(100);
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct MissionCounters {
     pub telemetry_dropped: u64,
@@ -111,6 +115,8 @@ pub struct Mission {
     odom_start: Option<f64>,
     /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
     stop_at_odom: Option<f64>,
+    /// When the drive command is next re-sent (see [`DRIVE_REFRESH`]).
+    drive_refresh_at: Duration,
     ugv_enabled: bool,
     // detection
     next_detect: Duration,
@@ -177,6 +183,7 @@ impl Mission {
             move_done_at: None,
             odom_start: None,
             stop_at_odom: None,
+            drive_refresh_at: Duration::ZERO,
             ugv_enabled: false,
             next_detect: Duration::ZERO,
             detections: heapless::Vec::new(),
@@ -518,13 +525,21 @@ impl Mission {
     }
 
     fn start_drive(&mut self, now: Duration, io: &mut Io) {
+        if self.send_drive(now, io) {
+            self.enter(now, io, Phase::DriveRow, Note::None);
+        }
+    }
+
+    /// Sends (or refreshes) the cruise command after the envelope check; on a refusal or a
+    /// UGV fault it goes to SafeStop and returns `false`.
+    fn send_drive(&mut self, now: Duration, io: &mut Io) -> bool {
         let q = self.q_now();
         let moving = self.arm.is_none_or(|a| a.moving);
         let v = self.p.ugv_cruise_mps;
         if let Err(vi) = self.env.check_ugv_motion(v, 0.0, &q, moving) {
             self.counters.safety_refusals += 1;
             self.safe_stop(now, io, SafeCause::Violation, Note::Violation(vi));
-            return;
+            return false;
         }
         if io
             .ugv
@@ -535,9 +550,10 @@ impl Mission {
             .is_err()
         {
             self.safe_stop(now, io, SafeCause::Fault, Note::UgvFault);
-            return;
+            return false;
         }
-        self.enter(now, io, Phase::DriveRow, Note::None);
+        self.drive_refresh_at = now + DRIVE_REFRESH;
+        true
     }
 
     fn odom_m(&self) -> f64 {
@@ -998,6 +1014,11 @@ impl Mission {
                 self.enter(now, io, Phase::StopUgv, Note::None);
                 return;
             }
+        }
+        // The UGV link stops a motion that is not refreshed (its command-refresh watchdog,
+        // 250 ms by default, inside the vehicle's own 500 ms one): re-send it, re-checked.
+        if now >= self.drive_refresh_at && !self.send_drive(now, io) {
+            return;
         }
         if self.poll_detector(now, io) {
             // Nearest registered, unprocessed marker ahead (a nearer one seen later wins).

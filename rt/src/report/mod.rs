@@ -6,11 +6,13 @@
 //! [`AccuracySummary::compute`], timing via [`TimingReport::from_histograms`]) and call
 //! [`write_report`].
 
+mod context;
 mod convert;
 pub mod figures;
 mod markdown;
 mod types;
 
+pub use context::ReportContext;
 pub use figures::{Figure, FigureError};
 pub use markdown::render as render_markdown;
 pub use types::*;

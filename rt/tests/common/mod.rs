@@ -43,10 +43,7 @@ pub fn out_dir(name: &str) -> PathBuf {
 
 /// Runs a mission, collecting console lines.
 pub fn run_quiet(cfg: Config, dir: PathBuf, hook: Option<RtHook>) -> RunResult {
-    let req = RunRequest {
-        cfg,
-        out_dir: dir,
-        rt_hook: hook,
-    };
+    let mut req = RunRequest::new(cfg, dir);
+    req.rt_hook = hook;
     run(req, Box::new(|l: &str| eprintln!("{l}"))).expect("mission runs")
 }

@@ -15,6 +15,40 @@ pub trait FrameSource: Send {
     fn capture_into(&mut self, at: Duration, frame: &mut Cloud) -> Result<FrameMeta, DeviceError>;
 }
 
+/// Camera fault injection (issue 7 scenario 8): frames captured inside one of the windows
+/// (mission-clock `[from, until)`) come back with no points, as a depth camera with no valid
+/// depth would deliver them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CameraFaults {
+    pub empty_windows: Vec<(Duration, Duration)>,
+}
+
+impl CameraFaults {
+    pub fn is_empty(&self) -> bool {
+        self.empty_windows.is_empty()
+    }
+    fn empty_at(&self, t: Duration) -> bool {
+        self.empty_windows.iter().any(|(a, b)| t >= *a && t < *b)
+    }
+}
+
+/// A [`FrameSource`] with [`CameraFaults`] applied.
+pub struct FaultyCamera {
+    pub inner: Box<dyn FrameSource>,
+    pub faults: CameraFaults,
+}
+
+impl FrameSource for FaultyCamera {
+    fn capture_into(&mut self, at: Duration, frame: &mut Cloud) -> Result<FrameMeta, DeviceError> {
+        let r = self.inner.capture_into(at, frame);
+        if !self.faults.empty_at(at) {
+            return r;
+        }
+        frame.clear();
+        r.map(|m| FrameMeta { n_points: 0, ..m })
+    }
+}
+
 /// Any [`DepthCamera`] as a [`FrameSource`] (points + colours through `Cloud::fill_with`).
 pub struct CameraSource<C: DepthCamera>(pub C);
 

@@ -83,6 +83,10 @@ struct Workspace {
     planned: Vec<ViewRecord>,
     /// Final analysis (§3.12 / §3.16).
     seg: Option<planner::plant::AnalyzeReport>,
+    /// Frames that arrived with no points (camera fault).
+    empty_frames: u16,
+    /// Jobs that stopped at their budget.
+    budget_exhausted: Vec<String>,
 }
 
 /// The job runner (also used directly by replay and tests).
@@ -135,6 +139,11 @@ impl PlannerWorker {
         let t0 = Instant::now();
         let kind = msg.job.kind();
         let (status, quanta, payload) = self.dispatch(msg.job, pool);
+        if status == JobStatus::BudgetExhausted {
+            if let Some(ws) = &mut self.ws {
+                ws.budget_exhausted.push(format!("{kind:?}"));
+            }
+        }
         JobResult {
             seq: msg.seq,
             kind,
@@ -166,6 +175,8 @@ impl PlannerWorker {
                     regions: Vec::new(),
                     planned: Vec::new(),
                     seg: None,
+                    empty_frames: 0,
+                    budget_exhausted: Vec::new(),
                 });
                 (JobStatus::Done, 1, Payload::None)
             }
@@ -242,6 +253,9 @@ impl PlannerWorker {
             )
         };
         pool.release(frame);
+        if n_frame == 0 {
+            ws.empty_frames = ws.empty_frames.saturating_add(1);
+        }
         let n_filtered = stats.output;
         let mut quanta = n_frame as u64 / 1000 + 1;
         let decision = ws.heights.check_frame(n_filtered);
@@ -469,6 +483,8 @@ impl PlannerWorker {
             views: &w.views,
             rounds: &w.rounds,
             seg: w.seg.as_ref(),
+            empty_frames: w.empty_frames,
+            budget_exhausted: &w.budget_exhausted,
         });
         let rec = record::build(
             summary,

@@ -1,7 +1,7 @@
 //! `phenobot run`: wires config, rig, pool, queues and the four threads (rt, planner, camera,
 //! logger), runs the mission to its end and returns what the report needs.
 
-use crate::camera_thread::spawn_camera;
+use crate::camera_thread::{spawn_camera, CameraFaults, FaultyCamera};
 use crate::config::{ClockKind, Config, HalKind};
 use crate::console::console_line;
 use crate::exec::os::{self, RtRequest, RtSetupReport};
@@ -48,6 +48,8 @@ pub enum RunError {
     Report(#[from] ReportError),
     #[error("a worker thread panicked: {0}")]
     Thread(&'static str),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
 }
 
 /// Hook called on the rt thread right before (`true`) and after (`false`) the fixed-rate loop
@@ -62,6 +64,8 @@ pub struct RunRequest {
     pub rt_hook: Option<RtHook>,
     /// Scripted peer faults for `hal = "loopback"` (HIL scenarios).
     pub loopback_faults: LoopbackFaults,
+    /// Camera faults (HIL scenario 8).
+    pub camera_faults: CameraFaults,
 }
 
 impl RunRequest {
@@ -71,6 +75,7 @@ impl RunRequest {
             out_dir: out_dir.into(),
             rt_hook: None,
             loopback_faults: LoopbackFaults::default(),
+            camera_faults: CameraFaults::default(),
         }
     }
 }
@@ -158,6 +163,8 @@ fn fault_counts(
 /// clouds) into `req.out_dir`; `on_line` gets the console lines (phase changes).
 pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunResult, RunError> {
     let cfg = req.cfg;
+    // Nothing starts (no peer, no thread, no motion) on a config that does not validate.
+    cfg.validate()?;
     let t_wall = Instant::now();
     std::fs::create_dir_all(&req.out_dir)?;
     let virtual_clock = cfg.clock == ClockKind::Virtual;
@@ -236,7 +243,15 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     log.log(Record::EffectiveConfig(
         cfg.to_toml_string().unwrap_or_default(),
     ));
-    let camera = spawn_camera(rig.camera, links.clone(), pool.clone())?;
+    let source = if req.camera_faults.is_empty() {
+        rig.camera
+    } else {
+        Box::new(FaultyCamera {
+            inner: rig.camera,
+            faults: req.camera_faults,
+        })
+    };
+    let camera = spawn_camera(source, links.clone(), pool.clone())?;
     let planner = spawn_planner(
         PlannerWorker::new(settings, ik, Some(tx)).with_plant_log(log.handle(), ctx.clone()),
         links.clone(),

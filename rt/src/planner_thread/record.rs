@@ -91,6 +91,12 @@ pub struct PlantRecord {
     pub organ_accuracy: Option<f64>,
     /// Cloud files written (relative to the run folder).
     pub clouds: Vec<String>,
+    /// Frames the camera delivered with no points at all (a camera fault, not the §3.14
+    /// "nothing above the plant" case, which has raw points but an empty filtered cloud).
+    pub empty_frames: u16,
+    /// Planner jobs of this plant that stopped at their budget (kind names, in order); the
+    /// mission used their best-so-far results.
+    pub budget_exhausted: Vec<String>,
 }
 
 /// Borrowed view of a finished workspace.
@@ -103,6 +109,8 @@ pub struct WorkspaceView<'a> {
     pub views: &'a [ViewRecord],
     pub rounds: &'a [OcclusionRound],
     pub seg: Option<&'a AnalyzeReport>,
+    pub empty_frames: u16,
+    pub budget_exhausted: &'a [String],
 }
 
 fn organ(o: &planner::plant::pipeline::OrganSummary, t_b_p: &Isometry3<f64>) -> Organ {
@@ -166,6 +174,8 @@ pub fn build(
         n_global: 0,
         organ_accuracy: None,
         clouds: Vec::new(),
+        empty_frames: 0,
+        budget_exhausted: Vec::new(),
     };
     let Some(w) = ws else { return rec };
     rec.marker_id = w.marker_id;
@@ -175,6 +185,8 @@ pub fn build(
     rec.rounds = w.rounds.to_vec();
     rec.views = w.views.to_vec();
     rec.n_global = w.global.len();
+    rec.empty_frames = w.empty_frames;
+    rec.budget_exhausted = w.budget_exhausted.to_vec();
     if let Some(first) = w.rounds.first() {
         rec.eta_sp_stage1 = Some(first.eta_sp);
         rec.stem_score_stage1 = Some(first.stem_score);

@@ -122,6 +122,17 @@ impl PlantReport {
             .collect();
         r.clouds = rec.clouds.clone();
         r.organ_accuracy = rec.organ_accuracy;
+        r.empty_frames = u32::from(rec.empty_frames);
+        r.budget_exhausted = rec.budget_exhausted.clone();
+        if r.status == PlantOutcome::Done && rec.empty_frames > 0 {
+            // Issue 7 scenario 8: stage 1 ended on the §3.14 empty-cloud rule because the
+            // camera delivered nothing; the results cover only what was seen.
+            r.status = PlantOutcome::Incomplete;
+            r.status_detail = format!(
+                "the camera delivered {} empty frame(s); results cover the views before them",
+                rec.empty_frames
+            );
+        }
         r.truth = truth;
         r
     }

@@ -166,6 +166,10 @@ pub struct PlantReport {
     pub truth: Option<Truth>,
     /// Fraction of points with the correct organ label (simulation only).
     pub organ_accuracy: Option<f64>,
+    /// Frames the camera delivered empty (a camera fault; the plant is then `incomplete`).
+    pub empty_frames: u32,
+    /// Planner jobs that stopped at their budget (their best-so-far result was used).
+    pub budget_exhausted: Vec<String>,
 }
 
 impl PlantReport {
@@ -199,6 +203,8 @@ impl PlantReport {
             approach: None,
             truth: None,
             organ_accuracy: None,
+            empty_frames: 0,
+            budget_exhausted: Vec::new(),
         }
     }
 }

@@ -33,7 +33,8 @@ pub fn test_config(plants: u32, seed: u64) -> Config {
 
 /// A fresh output folder under the target dir.
 pub fn out_dir(name: &str) -> PathBuf {
-    let base = std::env::var_os("CARGO_TARGET_TMPDIR")
+    // Set by cargo at compile time for integration tests (`<target>/tmp`).
+    let base = option_env!("CARGO_TARGET_TMPDIR")
         .map(PathBuf::from)
         .unwrap_or_else(std::env::temp_dir);
     let d = base.join(format!("rt-test-{name}-{}", std::process::id()));

@@ -1,0 +1,331 @@
+//! Issue 7 mission scenarios through `rt::run`: 1 (whole row over the loopback rig: the real
+//! TM5 / UGV drivers against the mock peers), 8 (camera returns empty frames), 9 (planner budget
+//! exhausted) and 10 (process killed mid-mission). Scenarios 2-7 (driver faults) are in
+//! `driver_faults.rs`.
+//!
+//! Scenarios 8-10 run the simulated rig on the virtual clock (deterministic and fast); 1 runs in
+//! real time. Every scenario checks: no panic, bounded waits, a complete flight log that shows
+//! the fault.
+
+use rt::config::{ClockKind, Config, HalKind};
+use rt::flightlog::{FlightLogReader, LogError, Record};
+use rt::queues::{JobKind, JobStatus};
+use rt::report::PlantOutcome;
+use rt::run::{run, RunRequest, RunResult};
+use rt::telemetry::Telemetry;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+fn out_dir(name: &str) -> PathBuf {
+    // Set by cargo at compile time for integration tests (`<target>/tmp`).
+    let base = option_env!("CARGO_TARGET_TMPDIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(std::env::temp_dir);
+    let d = base.join(format!("hil-{name}"));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A small simulated row on the virtual clock (the rt tests' fast settings).
+fn sim_config(plants: u32, seed: u64) -> Config {
+    let mut c = Config::default();
+    c.sim.seed = seed;
+    c.sim.plants = plants;
+    c.mission.max_plants = plants;
+    c.sim.camera_width = 212;
+    c.sim.camera_height = 120;
+    c.pools.frame_capacity_points = 212 * 120;
+    c.pools.cloud_frames = 3;
+    c.executor.rt.sched_fifo = false;
+    c.executor.rt.mlockall = false;
+    c.mission.write_clouds = false;
+    c.output.run_subdir = false;
+    c.output.figures = false;
+    c
+}
+
+fn run_req(req: RunRequest) -> RunResult {
+    run(req, Box::new(|l: &str| eprintln!("{l}"))).expect("mission runs")
+}
+
+fn read_log(res: &RunResult) -> Vec<Record> {
+    let all = FlightLogReader::read_all(&res.log_path).expect("flight log opens");
+    assert!(all.errors.is_empty(), "log errors {:?}", all.errors);
+    assert!(matches!(
+        all.records.first(),
+        Some(Record::EffectiveConfig(_))
+    ));
+    assert!(matches!(all.records.last(), Some(Record::Summary(_))));
+    all.records
+}
+
+fn plant_records(recs: &[Record]) -> Vec<&rt::report::PlantReport> {
+    recs.iter()
+        .filter_map(|r| match r {
+            Record::Plant(p) => Some(&**p),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Scenario 1: a whole row over loopback — every plant phenotyped; the results match the
+/// in-process simulation of the same row (same seed) within tolerance. The log is kept in
+/// `<target>/tmp/hil-loopback-row/flight.log` for `.ci/run`'s `phenotool audit`.
+#[test]
+fn s1_whole_row_over_loopback_matches_the_in_process_simulation() {
+    let plants = 2;
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/loopback.toml");
+    let mut lb = rt::config::load(file).expect("config/loopback.toml loads");
+    assert_eq!((lb.hal, lb.clock), (HalKind::Loopback, ClockKind::Real));
+    let fast = sim_config(plants, 1);
+    lb.sim = fast.sim.clone();
+    lb.mission.max_plants = plants;
+    lb.pools = fast.pools.clone();
+    // executor.rt stays as in loopback.toml (SCHED_FIFO + mlockall requested; the log's RunInfo
+    // says what was granted).
+    lb.mission.write_clouds = false;
+    lb.output = fast.output.clone();
+    // Shared CI machines starve the peers' threads now and then; the 100 ms default feedback
+    // limit is exercised by scenario 2 against the driver directly.
+    lb.watchdogs.ugv_feedback.limit_ms = 400;
+    lb.watchdogs.arm_state.limit_ms = 1000;
+    lb.executor.bare_sleep_baseline_ticks = 500;
+    let dir = out_dir("loopback-row");
+    let t0 = Instant::now();
+    let res_lb = run_req(RunRequest::new(lb, dir.clone()));
+    eprintln!("loopback row: {:.1} s wall", t0.elapsed().as_secs_f64());
+    let sim = sim_config(plants, 1);
+    let res_sim = run_req(RunRequest::new(sim, out_dir("loopback-row-sim")));
+
+    let recs = read_log(&res_lb);
+    let counters: Vec<_> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::DriverCounters(c) => Some(c),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        counters.iter().any(|c| c.driver == "tm5") && counters.iter().any(|c| c.driver == "ugv"),
+        "driver counters of both real drivers are logged"
+    );
+    let tm_last = counters.iter().rev().find(|c| c.driver == "tm5").unwrap();
+    let scripts_ok = tm_last
+        .counters
+        .iter()
+        .find(|(k, _)| k == "ln_scripts_ok")
+        .map_or(0, |(_, v)| *v);
+    assert!(
+        scripts_ok > 10,
+        "the arm moved through Listen Node scripts ({scripts_ok} ok)"
+    );
+
+    let lb_plants = &res_lb.report.plants;
+    let sim_plants = &res_sim.report.plants;
+    assert_eq!(lb_plants.len(), plants as usize, "every plant reported");
+    assert_eq!(plant_records(&recs).len(), plants as usize);
+    for p in lb_plants {
+        eprintln!(
+            "loopback {} {:?} h={:?} truth={:?}",
+            p.id, p.status, p.height_m, p.truth
+        );
+        assert_eq!(p.status, PlantOutcome::Done, "plant {} phenotyped", p.id);
+        let s = sim_plants
+            .iter()
+            .find(|s| s.marker_id == p.marker_id)
+            .expect("same plant in the simulation");
+        assert_eq!(s.status, PlantOutcome::Done);
+        let (hl, hs) = (p.height_m.unwrap(), s.height_m.unwrap());
+        assert!(
+            (hl - hs).abs() <= 0.03,
+            "plant {}: height over loopback {hl:.3} m vs in-process {hs:.3} m",
+            p.id
+        );
+        let t = p.truth.as_ref().unwrap();
+        assert!(
+            (hl - t.height_m).abs() <= 0.08, // sanity only: accuracy is issue 6's (sim: same error)
+            "plant {}: loopback height {hl:.3} vs truth {:.3}",
+            p.id,
+            t.height_m
+        );
+    }
+    assert_eq!(res_lb.report.ended, "end_of_row");
+}
+
+/// Scenario 8: the camera returns empty frames from the second Stage-1 capture on. Stage 1
+/// ends per the thesis rule (empty cloud, §3.14) and the plant is reported `incomplete`, not
+/// lost; the empty frames are visible in the log.
+#[test]
+fn s8_empty_camera_frames_end_stage1_and_the_plant_is_incomplete() {
+    // Where the Stage-1 captures of plant 0 happen (the virtual clock is deterministic).
+    let probe = run_req(RunRequest::new(sim_config(1, 4), out_dir("s8-probe")));
+    let recs = read_log(&probe);
+    let caps: Vec<Duration> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::Telemetry(Telemetry::Capture {
+                t,
+                plant: 0,
+                stage: rt::queues::Stage::Stage1,
+                ..
+            }) => Some(*t),
+            _ => None,
+        })
+        .collect();
+    assert!(caps.len() >= 2, "stage-1 captures in the probe: {caps:?}");
+    let from = caps[0] + (caps[1] - caps[0]) / 2;
+
+    let mut req = RunRequest::new(sim_config(1, 4), out_dir("s8"));
+    req.camera_faults.empty_windows = vec![(from, Duration::from_secs(100_000))];
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let empty_captures = recs
+        .iter()
+        .filter(|r| matches!(r, Record::Telemetry(Telemetry::Capture { n_points: 0, .. })))
+        .count();
+    assert!(empty_captures >= 1, "empty frames are in the log");
+    let stage1_empty_stop = recs.iter().any(|r| {
+        matches!(
+            r,
+            Record::Telemetry(Telemetry::Phase {
+                note: rt::telemetry::Note::Stage1Stop { empty: true },
+                ..
+            })
+        )
+    });
+    assert!(stage1_empty_stop, "stage 1 ended on the empty-cloud rule");
+    let p = &res.report.plants[0];
+    eprintln!("{:?}: {} | h={:?}", p.status, p.status_detail, p.height_m);
+    assert_eq!(p.status, PlantOutcome::Incomplete, "{}", p.status_detail);
+    assert!(p.empty_frames >= 1);
+    assert!(p.height_m.is_some(), "what was seen is still measured");
+    assert_eq!(plant_records(&recs).len(), 1, "the plant is in the log");
+}
+
+/// Scenario 9: the occlusion check's budget is too small to finish. The documented choice: the
+/// job returns its best-so-far result with `BudgetExhausted`, the mission uses it (stem, regions)
+/// and goes on; the plant's report lists the exhausted jobs and no plant is lost.
+#[test]
+fn s9_planner_budget_exhausted_is_recorded_and_the_mission_goes_on() {
+    let mut cfg = sim_config(2, 2);
+    cfg.budgets.occlusion_check.quanta = 3;
+    let res = run_req(RunRequest::new(cfg, out_dir("s9")));
+    let recs = read_log(&res);
+    let exhausted = recs
+        .iter()
+        .filter(|r| {
+            matches!(
+                r,
+                Record::Telemetry(Telemetry::Job {
+                    kind: JobKind::OcclusionCheck,
+                    status: JobStatus::BudgetExhausted,
+                    ..
+                })
+            )
+        })
+        .count();
+    assert!(
+        exhausted >= 1,
+        "budget-exhausted occlusion checks are logged"
+    );
+    assert_eq!(res.report.plants.len(), 2, "no plant lost");
+    let with_localization: Vec<_> = res
+        .report
+        .plants
+        .iter()
+        .filter(|p| p.t_b_p.is_some())
+        .collect();
+    assert!(!with_localization.is_empty());
+    for p in with_localization {
+        assert!(
+            p.budget_exhausted.iter().any(|k| k == "OcclusionCheck"),
+            "plant {} lists the exhausted job: {:?}",
+            p.id,
+            p.budget_exhausted
+        );
+        assert!(p.height_m.is_some(), "plant {} still measured", p.id);
+    }
+    assert_eq!(res.report.ended, "end_of_row");
+}
+
+const CHILD_ENV: &str = "PHENOBOT_HIL_KILL_CHILD_OUT";
+
+fn kill_config() -> Config {
+    sim_config(3, 6)
+}
+
+/// The child half of scenario 10 (run by the parent test with `--ignored`).
+#[test]
+#[ignore = "child process of s10_kill_mid_mission_keeps_every_complete_record"]
+fn s10_child() {
+    let Some(dir) = std::env::var_os(CHILD_ENV) else {
+        return;
+    };
+    let _ = run(
+        RunRequest::new(kill_config(), PathBuf::from(dir)),
+        Box::new(|_: &str| {}),
+    );
+}
+
+/// Scenario 10: SIGKILL mid-mission. The flight log still yields every complete record up to
+/// the kill: its records are exactly the first records of an uninterrupted run of the same seed.
+#[test]
+fn s10_kill_mid_mission_keeps_every_complete_record() {
+    let dir = out_dir("s10-killed");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "s10_child", "--ignored", "--nocapture"])
+        .env(CHILD_ENV, &dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("child starts");
+    let log = dir.join("flight.log");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let n = std::fs::metadata(&log).map_or(0, |m| m.len());
+        if n > 150_000 {
+            break;
+        }
+        if let Ok(Some(st)) = child.try_wait() {
+            panic!("child ended before the kill ({st}); log {n} bytes");
+        }
+        assert!(Instant::now() < deadline, "child log did not grow");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().expect("SIGKILL");
+    let _ = child.wait();
+
+    let killed = FlightLogReader::read_all(&log).unwrap();
+    for e in &killed.errors {
+        assert!(
+            matches!(e, LogError::Truncated { .. }),
+            "only a cut-off tail is allowed: {e}"
+        );
+    }
+    assert!(killed.errors.len() <= 1);
+    assert!(matches!(
+        killed.records.first(),
+        Some(Record::EffectiveConfig(_))
+    ));
+    assert!(
+        !killed
+            .records
+            .iter()
+            .any(|r| matches!(r, Record::Summary(_))),
+        "the kill happened mid-mission"
+    );
+    let full = run_req(RunRequest::new(kill_config(), out_dir("s10-full")));
+    let all = read_log(&full);
+    let n = killed.records.len();
+    eprintln!(
+        "killed log: {n} complete records (of {} in the full run), truncated tail: {}",
+        all.len(),
+        killed.truncated()
+    );
+    assert!(n > 100 && n < all.len());
+    assert!(
+        killed.records[..] == all[..n],
+        "the killed log's records are the first {n} records of the uninterrupted run"
+    );
+}

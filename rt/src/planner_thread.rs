@@ -40,6 +40,17 @@ pub struct JobBudgets {
     pub segmentation: Budget,
 }
 
+/// Geometry of the optional petiole approach (`[mission.petiole_approach]`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ApproachGeometry {
+    /// The lowest petiole whose centroid is at least this high in `{P_i}` is chosen.
+    pub min_height_m: f64,
+    /// Stand-off of the flange from the petiole centroid before the guarded move.
+    pub standoff_m: f64,
+    /// Final distance of the flange from the centroid (0 = touch).
+    pub touch_distance_m: f64,
+}
+
 /// What the planner thread needs (from config).
 #[derive(Clone, Debug)]
 pub struct PlannerSettings {
@@ -55,6 +66,8 @@ pub struct PlannerSettings {
     /// No-valid-stem policy of §3.15: treat `(h_stem_top, h_plant)` as one region.
     pub no_stem_one_region: bool,
     pub budgets: JobBudgets,
+    /// `Some` when the petiole approach is enabled.
+    pub approach: Option<ApproachGeometry>,
     pub t_f_c: Isometry3<f64>,
     /// Run folder for clouds (`None`: write nothing).
     pub out_dir: Option<PathBuf>,
@@ -224,6 +237,7 @@ impl PlannerWorker {
             Job::OcclusionCheck { round, .. } => self.occlusion(round),
             Job::RankViewpoints { round, seed, .. } => self.rank(round, seed),
             Job::Segment { .. } => self.segment(),
+            Job::PlanApproach { seed, .. } => self.plan_approach(seed),
             Job::FinishPlant { summary } => {
                 self.finish(summary);
                 (JobStatus::Done, 1, Payload::None)
@@ -467,6 +481,68 @@ impl PlannerWorker {
         };
         ws.seg = Some(rep);
         (status, quanta, Payload::Segmented { nodes, leaves })
+    }
+
+    /// Petiole approach plan: the lowest segmented petiole above `min_height_m`, approached
+    /// horizontally along the line from the arm base (the flange z axis points at the centroid,
+    /// x axis down), first at the stand-off, then at the touch distance. TCP = flange (a cutter
+    /// would add its tool offset here).
+    fn plan_approach(&mut self, seed: Joints) -> (JobStatus, u64, Payload) {
+        let (Some(ws), Some(g)) = (&self.ws, self.s.approach) else {
+            return (JobStatus::Failed, 0, Payload::None);
+        };
+        let none = Payload::Approach {
+            petiole: None,
+            target_b_m: [f64::NAN; 3],
+            pre: None,
+            touch: None,
+        };
+        let Some(seg) = &ws.seg else {
+            return (JobStatus::Done, 1, none);
+        };
+        let chosen = seg
+            .petioles
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.centroid_m[2] >= g.min_height_m)
+            .min_by(|a, b| a.1.centroid_m[2].total_cmp(&b.1.centroid_m[2]));
+        let Some((i, p)) = chosen else {
+            return (JobStatus::Done, 1, none);
+        };
+        let c = p.centroid_m;
+        let c_b = ws.t_b_p * Point3::new(c[0], c[1], c[2]);
+        let horiz = nalgebra::Vector3::new(c_b.x, c_b.y, 0.0);
+        let Some(d) = horiz.try_normalize(1e-6) else {
+            return (JobStatus::Done, 1, none);
+        };
+        let x = nalgebra::Vector3::new(0.0, 0.0, -1.0);
+        let y = d.cross(&x);
+        let rot =
+            nalgebra::UnitQuaternion::from_matrix(&nalgebra::Matrix3::from_columns(&[x, y, d]));
+        let at = |dist: f64| {
+            Isometry3::from_parts(nalgebra::Translation3::from(c_b.coords - d * dist), rot)
+        };
+        let pre = self
+            .ik
+            .solve(&at(g.standoff_m), &seed)
+            .ok()
+            .map(|s| s.q_rad);
+        let touch = pre.and_then(|q| {
+            self.ik
+                .solve(&at(g.touch_distance_m), &q)
+                .ok()
+                .map(|s| s.q_rad)
+        });
+        (
+            JobStatus::Done,
+            2,
+            Payload::Approach {
+                petiole: Some(i as u16),
+                target_b_m: [c_b.x, c_b.y, c_b.z],
+                pre,
+                touch,
+            },
+        )
     }
 
     fn finish(&mut self, summary: PlantSummary) {

@@ -50,6 +50,10 @@ pub enum Job {
     },
     /// IK for a camera goal `T_B_C*` (flange goal `T_B_C* inv(T_F_C)`, §1.4), seeded at `seed`.
     IkCamera { t_b_c: Isometry3<f64>, seed: Joints },
+    /// Optional downstream step (issue 6, thesis §7 "petiole cut"): choose a segmented petiole
+    /// and solve the stand-off and touch flange poses (IK); the mission checks the envelope and
+    /// moves.
+    PlanApproach { plant: PlantIdx, seed: Joints },
     /// Head-on viewpoint `i` of §3.14 (Eq 6.9–6.15) for the current plant, with IK.
     HeadOnView {
         plant: PlantIdx,
@@ -99,6 +103,8 @@ pub struct PlantSummary {
     pub phase_ms: [u64; crate::mission::phase::N_GROUPS],
     pub started: Duration,
     pub ended: Duration,
+    /// The petiole approach, when enabled and attempted.
+    pub approach: Option<ApproachSummary>,
 }
 
 impl Job {
@@ -106,6 +112,7 @@ impl Job {
         match self {
             Job::BeginPlant { .. } => JobKind::BeginPlant,
             Job::IkCamera { .. } => JobKind::Ik,
+            Job::PlanApproach { .. } => JobKind::Approach,
             Job::HeadOnView { .. } => JobKind::HeadOnView,
             Job::FilterAndMerge { .. } => JobKind::FilterAndMerge,
             Job::OcclusionCheck { .. } => JobKind::OcclusionCheck,
@@ -127,6 +134,7 @@ pub enum JobKind {
     RankViewpoints,
     Segment,
     FinishPlant,
+    Approach,
 }
 
 /// How a plant ended (recorded reason for every failure branch, issue 6).
@@ -215,6 +223,37 @@ pub enum Payload {
         nodes: u16,
         leaves: u16,
     },
+    /// Petiole approach plan: `petiole` is `None` when no petiole qualifies; `pre` / `touch`
+    /// are `None` when IK has no solution.
+    Approach {
+        petiole: Option<u16>,
+        target_b_m: [f64; 3],
+        pre: Option<Joints>,
+        touch: Option<Joints>,
+    },
+}
+
+/// How the petiole approach of a plant ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum ApproachOutcome {
+    /// Stand-off, guarded touch move and retreat all completed.
+    Reached,
+    /// No segmented petiole above the configured height.
+    NoPetiole,
+    /// No IK solution for the stand-off or the touch pose.
+    IkInfeasible,
+    /// The envelope check refused the move (nothing was commanded).
+    EnvelopeRefused,
+    /// The planning job failed.
+    PlannerFailed,
+}
+
+/// The approach result carried to the report (fixed size).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ApproachSummary {
+    pub petiole: Option<u16>,
+    pub target_b_m: [f64; 3],
+    pub outcome: ApproachOutcome,
 }
 
 /// Why stage 1 stops (§3.14).

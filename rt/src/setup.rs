@@ -103,6 +103,11 @@ pub fn mission_params(
             reaction(w.planner_job.reaction),
         ],
         recovery_hold: Duration::from_secs(1),
+        approach_speed_frac: cfg
+            .mission
+            .petiole_approach
+            .enabled
+            .then_some(cfg.mission.petiole_approach.speed_frac),
     }
 }
 
@@ -260,6 +265,14 @@ pub fn planner_settings(
             viewpoints: b.rank_viewpoints.to_budget(deterministic),
             segmentation: b.segment.to_budget(deterministic),
         },
+        approach: cfg.mission.petiole_approach.enabled.then(|| {
+            let a = &cfg.mission.petiole_approach;
+            crate::planner_thread::ApproachGeometry {
+                min_height_m: a.min_height_m,
+                standoff_m: a.standoff_m,
+                touch_distance_m: a.touch_distance_m,
+            }
+        }),
         t_f_c,
         out_dir,
         write_clouds: cfg.mission.write_clouds,

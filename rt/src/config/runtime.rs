@@ -265,6 +265,7 @@ impl BudgetConfig {
             K::RankViewpoints => self.rank_viewpoints,
             K::Segment => self.segment,
             K::FinishPlant => self.finish_plant,
+            K::Approach => self.approach,
         }
     }
 }

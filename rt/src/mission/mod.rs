@@ -78,6 +78,7 @@ struct CurPlant {
     n_global: u32,
     started: Duration,
     phase_ms: [Duration; N_GROUPS],
+    approach: Option<ApproachSummary>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -115,6 +116,8 @@ pub struct Mission {
     odom_start: Option<f64>,
     /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
     stop_at_odom: Option<f64>,
+    /// Planned petiole approach: (stand-off joints, touch joints).
+    approach_q: Option<(Joints, Joints)>,
     /// When the drive command is next re-sent (see [`DRIVE_REFRESH`]).
     drive_refresh_at: Duration,
     ugv_enabled: bool,
@@ -183,6 +186,7 @@ impl Mission {
             move_done_at: None,
             odom_start: None,
             stop_at_odom: None,
+            approach_q: None,
             drive_refresh_at: Duration::ZERO,
             ugv_enabled: false,
             next_detect: Duration::ZERO,
@@ -467,6 +471,7 @@ impl Mission {
             phase_ms,
             started: c.started,
             ended: now,
+            approach: c.approach,
         })
     }
 
@@ -920,6 +925,54 @@ impl Mission {
             Phase::Segment => {
                 if let Some(r) = self.take_result(now) {
                     self.log_job(now, io, &r);
+                    match (self.p.approach_speed_frac, self.cur) {
+                        (Some(_), Some(c)) => {
+                            let seed = self.q_now();
+                            if self.submit(now, io, Job::PlanApproach { plant: c.idx, seed }) {
+                                self.enter(now, io, Phase::ApproachPlan, Note::None);
+                            }
+                        }
+                        _ => {
+                            self.enter(now, io, Phase::Report, Note::None);
+                            self.finish_plant(now, io, PlantStatus::Done);
+                        }
+                    }
+                }
+            }
+            Phase::ApproachPlan => {
+                if let Some(r) = self.take_result(now) {
+                    self.log_job(now, io, &r);
+                    self.on_approach_plan(now, io, r.payload);
+                }
+            }
+            Phase::ApproachPre => {
+                if self.move_settled(now, io) {
+                    let touch = self.approach_q.map(|(_, t)| t);
+                    let speed = self.p.approach_speed_frac.unwrap_or(0.05);
+                    if let Some(t) = touch {
+                        if self.command_move(now, io, t, speed) {
+                            self.enter(now, io, Phase::ApproachTouch, Note::None);
+                        }
+                    }
+                }
+            }
+            Phase::ApproachTouch => {
+                if self.move_settled(now, io) {
+                    if let Some(a) = self.cur.as_mut().and_then(|c| c.approach.as_mut()) {
+                        a.outcome = ApproachOutcome::Reached;
+                    }
+                    let pre = self.approach_q.map(|(p, _)| p);
+                    let speed = self.p.approach_speed_frac.unwrap_or(0.05);
+                    if let Some(p) = pre {
+                        if self.command_move(now, io, p, speed) {
+                            self.enter(now, io, Phase::ApproachRetreat, Note::None);
+                        }
+                    }
+                }
+            }
+            Phase::ApproachRetreat => {
+                if self.move_settled(now, io) {
+                    self.approach_q = None;
                     self.enter(now, io, Phase::Report, Note::None);
                     self.finish_plant(now, io, PlantStatus::Done);
                 }
@@ -1069,6 +1122,7 @@ impl Mission {
                     n_global: 0,
                     started: now,
                     phase_ms: [Duration::ZERO; N_GROUPS],
+                    approach: None,
                 });
                 self.next_plant_idx += 1;
                 self.target_marker = Some(d.id);
@@ -1524,6 +1578,68 @@ impl Mission {
             c.rounds = self.round;
         }
         self.start_occlusion(now, io);
+    }
+
+    /// The planned petiole approach: both poses are envelope-checked before anything moves; an
+    /// approach that cannot be done is recorded and the plant is reported as phenotyped.
+    fn on_approach_plan(&mut self, now: Duration, io: &mut Io, payload: Payload) {
+        let (outcome, petiole, target, plan) = match payload {
+            Payload::Approach {
+                petiole: None,
+                target_b_m,
+                ..
+            } => (ApproachOutcome::NoPetiole, None, target_b_m, None),
+            Payload::Approach {
+                petiole,
+                target_b_m,
+                pre: Some(pre),
+                touch: Some(touch),
+            } => {
+                let speed = self.p.approach_speed_frac.unwrap_or(0.05);
+                let from = self.q_now();
+                let ok = self
+                    .env
+                    .check_arm_move(&from, &pre, self.p.move_speed_frac)
+                    .and_then(|_| self.env.check_arm_move(&pre, &touch, speed))
+                    .is_ok();
+                if ok {
+                    (
+                        ApproachOutcome::PlannerFailed, // replaced by Reached at the touch
+                        petiole,
+                        target_b_m,
+                        Some((pre, touch)),
+                    )
+                } else {
+                    self.counters.safety_refusals += 1;
+                    (ApproachOutcome::EnvelopeRefused, petiole, target_b_m, None)
+                }
+            }
+            Payload::Approach {
+                petiole,
+                target_b_m,
+                ..
+            } => (ApproachOutcome::IkInfeasible, petiole, target_b_m, None),
+            _ => (ApproachOutcome::PlannerFailed, None, [f64::NAN; 3], None),
+        };
+        if let Some(c) = self.cur.as_mut() {
+            c.approach = Some(ApproachSummary {
+                petiole,
+                target_b_m: target,
+                outcome,
+            });
+        }
+        match plan {
+            Some((pre, touch)) => {
+                self.approach_q = Some((pre, touch));
+                if self.command_move(now, io, pre, self.p.move_speed_frac) {
+                    self.enter(now, io, Phase::ApproachPre, Note::None);
+                }
+            }
+            None => {
+                self.enter(now, io, Phase::Report, Note::None);
+                self.finish_plant(now, io, PlantStatus::Done);
+            }
+        }
     }
 
     fn start_segment(&mut self, now: Duration, io: &mut Io) {

@@ -84,6 +84,9 @@ pub struct MissionParams {
     pub reactions: [Reaction; 4],
     /// Time the fault must stay cleared before a SafeStop recovers.
     pub recovery_hold: Duration,
+    /// Petiole approach after segmentation: `Some(speed fraction of the guarded moves)` when
+    /// enabled (`[mission.petiole_approach]`).
+    pub approach_speed_frac: Option<f64>,
 }
 
 impl MissionParams {

@@ -37,6 +37,11 @@ pub enum Phase {
     Stage2Merge,
     /// §3.12.
     Segment,
+    /// Optional petiole approach (issue 6): plan (IK), stand-off, guarded touch, retreat.
+    ApproachPlan,
+    ApproachPre,
+    ApproachTouch,
+    ApproachRetreat,
     /// §3.16: report + clouds.
     Report,
     /// §2 step 9: arm back to the travel pose.
@@ -56,13 +61,14 @@ pub enum PhaseGroup {
     Stage1,
     Stage2,
     Segmentation,
+    Approach,
     Report,
     Travel,
     Other,
 }
 
 /// Number of [`PhaseGroup`]s.
-pub const N_GROUPS: usize = 8;
+pub const N_GROUPS: usize = 9;
 
 pub const GROUP_NAMES: [&str; N_GROUPS] = [
     "drive",
@@ -70,6 +76,7 @@ pub const GROUP_NAMES: [&str; N_GROUPS] = [
     "stage1",
     "stage2",
     "segmentation",
+    "approach",
     "report",
     "travel",
     "other",
@@ -85,6 +92,7 @@ impl Phase {
             Stage1Plan | Stage1Move | Stage1Capture | Stage1Merge => PhaseGroup::Stage1,
             Occlusion | Stage2Rank | Stage2Move | Stage2Capture | Stage2Merge => PhaseGroup::Stage2,
             Segment => PhaseGroup::Segmentation,
+            ApproachPlan | ApproachPre | ApproachTouch | ApproachRetreat => PhaseGroup::Approach,
             Report => PhaseGroup::Report,
             ToTravel => PhaseGroup::Travel,
             Init | EndOfRow | SafeStop | Done => PhaseGroup::Other,
@@ -114,6 +122,10 @@ impl Phase {
             Stage2Capture => "stage2_capture",
             Stage2Merge => "stage2_merge",
             Segment => "segmentation",
+            ApproachPlan => "approach_plan",
+            ApproachPre => "approach_standoff",
+            ApproachTouch => "approach_touch",
+            ApproachRetreat => "approach_retreat",
             Report => "report",
             ToTravel => "to_travel",
             EndOfRow => "end_of_row",

@@ -97,6 +97,8 @@ pub struct PlantRecord {
     /// Planner jobs of this plant that stopped at their budget (kind names, in order); the
     /// mission used their best-so-far results.
     pub budget_exhausted: Vec<String>,
+    /// The petiole approach, when enabled and attempted.
+    pub approach: Option<crate::queues::ApproachSummary>,
 }
 
 /// Borrowed view of a finished workspace.
@@ -176,6 +178,7 @@ pub fn build(
         clouds: Vec::new(),
         empty_frames: 0,
         budget_exhausted: Vec::new(),
+        approach: s.approach,
     };
     let Some(w) = ws else { return rec };
     rec.marker_id = w.marker_id;

@@ -122,6 +122,12 @@ impl PlantReport {
             .collect();
         r.clouds = rec.clouds.clone();
         r.organ_accuracy = rec.organ_accuracy;
+        r.approach = rec.approach.map(|a| ApproachReport {
+            petiole: a.petiole.map_or(u32::MAX, u32::from),
+            target_b_m: a.target_b_m,
+            reached: a.outcome == crate::queues::ApproachOutcome::Reached,
+            detail: format!("{:?}", a.outcome),
+        });
         r.empty_frames = u32::from(rec.empty_frames);
         r.budget_exhausted = rec.budget_exhausted.clone();
         if r.status == PlantOutcome::Done && rec.empty_frames > 0 {

@@ -38,6 +38,39 @@ pub struct Args {
     /// Print the audit as one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Tick timing gate: `absolute` (work p99.9 against `executor.tick_work_budget_us`,
+    /// deadline misses against `--allow-misses`) or `relative` (lateness p99 within
+    /// `--lateness-ratio` x the bare sleep loop measured in the same run — for shared machines
+    /// without real-time guarantees, where absolute figures measure the machine, not the code).
+    #[arg(long, value_enum, default_value_t = TimingGate::Absolute)]
+    pub timing: TimingGate,
+    #[arg(long, default_value_t = 2.0)]
+    pub lateness_ratio: f64,
+}
+
+/// See [`Args::timing`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TimingGate {
+    Absolute,
+    Relative,
+}
+
+/// Replaces the absolute tick-timing violations by the relative one (see [`Args::timing`]).
+/// Lateness below 1 ms at p99 is never a relative violation (a near-zero baseline).
+pub fn relative_timing(a: &mut AuditReport, ratio: f64) {
+    a.violations
+        .retain(|v| !(v.starts_with("tick work p99.9") || v.contains("ticks woke >=")));
+    if let Some(t) = &a.ticks {
+        if let Some(b) = &t.bare_sleep_lateness {
+            let limit = (ratio * b.p99_us).max(1000.0);
+            if t.lateness.p99_us > limit {
+                a.violations.push(format!(
+                    "tick lateness p99 {:.1} us > {ratio} x bare-sleep p99 {:.1} us",
+                    t.lateness.p99_us, b.p99_us
+                ));
+            }
+        }
+    }
 }
 
 /// Percentiles of one distribution, microseconds.
@@ -503,13 +536,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .unwrap_or_else(|| Ok(Config::default()))
             .context("the log's effective config does not validate; pass --config")?,
     };
-    let a = audit(
+    let mut a = audit(
         &all.records,
         &all.errors,
         &cfg,
         args.allow_misses,
         args.job_tolerance,
     );
+    if args.timing == TimingGate::Relative {
+        relative_timing(&mut a, args.lateness_ratio);
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&a)?);
     } else {

@@ -293,3 +293,212 @@ fn segmentation_labels_95_percent_and_counts_every_node() {
         assert!((rep.height_m - p.truth.height_m).abs() < 1e-6);
     }
 }
+
+/// The literal §3.11 blocking index (the pre-grid brute force of `optimizer.rs`), kept here as
+/// an independent reference: every cloud point against the three sight segments of every
+/// candidate, returning `(candidate, BI)` sorted by (BI, |theta - 270 deg|).
+fn reference_ranking(
+    cloud: &Cloud,
+    stem: &[Point3<f32>],
+    h_l: f64,
+    h_u: f64,
+    poses: &[Isometry3<f64>],
+    cfg: &OptimizerConfig,
+) -> Vec<(usize, usize)> {
+    use nalgebra::Vector3;
+    let [a, b, c] = planner::plant::optimizer::gap_targets(stem, h_l, h_u, cfg.slab_m).unwrap();
+    let pts: Vec<Vector3<f64>> = cloud
+        .points()
+        .iter()
+        .map(|p| Vector3::new(p.x as f64, p.y as f64, p.z as f64))
+        .collect();
+    let (db2, ex2) = (cfg.d_block_m.powi(2), cfg.r_excl_m.powi(2));
+    let mut out: Vec<(usize, usize, f64)> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let d = Point3::from(t.translation.vector);
+            let corners = [a, b, c, d];
+            let lo = corners
+                .iter()
+                .fold(Vector3::repeat(f64::INFINITY), |m, p| m.inf(&p.coords))
+                .add_scalar(-cfg.d_block_m);
+            let hi = corners
+                .iter()
+                .fold(Vector3::repeat(f64::NEG_INFINITY), |m, p| m.sup(&p.coords))
+                .add_scalar(cfg.d_block_m);
+            let bi = pts
+                .iter()
+                .filter(|q| (0..3).all(|k| q[k] >= lo[k] && q[k] <= hi[k]))
+                .filter(|q| {
+                    [a, b, c].iter().any(|x| {
+                        let v = d - x;
+                        let l2 = v.norm_squared();
+                        let w = *q - x.coords;
+                        if w.norm_squared() < ex2 {
+                            return false;
+                        }
+                        let t = if l2 > 0.0 {
+                            (w.dot(&v) / l2).clamp(0.0, 1.0)
+                        } else {
+                            0.0
+                        };
+                        (w - v * t).norm_squared() < db2
+                    })
+                })
+                .count();
+            let mut theta = d.y.atan2(d.x);
+            if theta < 0.0 {
+                theta += std::f64::consts::TAU;
+            }
+            (i, bi, (theta - 1.5 * std::f64::consts::PI).abs())
+        })
+        .collect();
+    out.sort_by(|x, y| x.1.cmp(&y.1).then(x.2.total_cmp(&y.2)));
+    out.into_iter().map(|(i, bi, _)| (i, bi)).collect()
+}
+
+fn labelled_stem(p: &SynthPlant) -> Vec<Point3<f32>> {
+    p.cloud
+        .points()
+        .iter()
+        .zip(p.cloud.labels().unwrap())
+        .filter(|(_, &l)| l == LABEL_STEM)
+        .map(|(q, _)| *q)
+        .collect()
+}
+
+/// The accelerated optimizer (grid walk, parallel workers) returns exactly the brute-force
+/// blocking indices and the same ranking, on several synthetic plants, gaps, sectors and
+/// parameter sets (thesis-literal `r_excl = 0`, a wide `d_block`).
+#[test]
+fn optimizer_equals_the_brute_force_reference_on_synthetic_plants() {
+    let cases: Vec<(SynthPlantParams, u64, (f64, f64))> = vec![
+        (
+            SynthPlantParams {
+                points: 60_000,
+                stem_gap_m: Some((0.30, 0.36)),
+                ..Default::default()
+            },
+            11,
+            (0.30, 0.36),
+        ),
+        (
+            SynthPlantParams {
+                points: 150_000,
+                clutter_points: 5_000,
+                stem_gap_m: Some((0.20, 0.25)),
+                ..Default::default()
+            },
+            12,
+            (0.20, 0.25),
+        ),
+        (
+            SynthPlantParams {
+                stem_gap_m: Some((0.70, 0.78)),
+                ..SynthPlantParams::issue2_benchmark(120_000, 0.001)
+            },
+            13,
+            (0.70, 0.78),
+        ),
+    ];
+    let configs = [
+        OptimizerConfig::default(),
+        OptimizerConfig {
+            r_excl_m: 0.0,
+            ..Default::default()
+        },
+        OptimizerConfig {
+            d_block_m: 0.015,
+            r_excl_m: 0.03,
+            ..Default::default()
+        },
+    ];
+    let sectors = [
+        CylinderConfig {
+            n_layers: 5,
+            n_per_layer: 10,
+            ..Default::default()
+        },
+        CylinderConfig {
+            n_layers: 2,
+            n_per_layer: 12,
+            r_obv_m: 0.25,
+            theta_start_deg: 0.0,
+            theta_end_deg: 360.0,
+        },
+    ];
+    let mut nonzero = 0;
+    for (params, seed, (lo, hi)) in &cases {
+        let p = SynthPlant::generate(params, *seed);
+        let stem = labelled_stem(&p);
+        for vp in &sectors {
+            let poses: Vec<Isometry3<f64>> = cylinder_viewpoints(*lo, *hi, vp)
+                .iter()
+                .map(|v| v.t_p_vp)
+                .collect();
+            for cfg in &configs {
+                let want = reference_ranking(&p.cloud, &stem, *lo, *hi, &poses, cfg);
+                let out =
+                    rank_viewpoints(&p.cloud, &stem, *lo, *hi, &poses, cfg, Budget::UNLIMITED);
+                assert_eq!(out.status, Status::Done);
+                let got: Vec<(usize, usize)> = out
+                    .result
+                    .iter()
+                    .map(|r| (r.candidate, r.blocking_index))
+                    .collect();
+                assert_eq!(got, want, "seed {seed} gap {lo}..{hi} {cfg:?} {vp:?}");
+                nonzero += want.iter().filter(|x| x.1 > 0).count();
+            }
+        }
+    }
+    assert!(
+        nonzero > 50,
+        "the comparison must involve blocked sight lines"
+    );
+}
+
+/// The issue-3 speed case itself (300k points, 50 viewpoints, SEA-free labelled stem): same
+/// counts and ranking as the brute force, and the unblocked viewpoints rank first.
+#[test]
+fn optimizer_equals_the_reference_on_the_300k_benchmark_plant() {
+    for params in [
+        SynthPlantParams {
+            points: 300_000,
+            stem_gap_m: Some((0.30, 0.36)),
+            ..Default::default()
+        },
+        SynthPlantParams {
+            stem_gap_m: Some((0.30, 0.36)),
+            ..SynthPlantParams::issue2_benchmark(300_000, 0.001)
+        },
+    ] {
+        let p = SynthPlant::generate(&params, 1);
+        let stem = labelled_stem(&p);
+        let poses: Vec<Isometry3<f64>> = cylinder_viewpoints(
+            0.30,
+            0.36,
+            &CylinderConfig {
+                n_layers: 5,
+                n_per_layer: 10,
+                ..Default::default()
+            },
+        )
+        .iter()
+        .map(|v| v.t_p_vp)
+        .collect();
+        let cfg = OptimizerConfig::default();
+        let want = reference_ranking(&p.cloud, &stem, 0.30, 0.36, &poses, &cfg);
+        let got: Vec<(usize, usize)> =
+            rank_viewpoints(&p.cloud, &stem, 0.30, 0.36, &poses, &cfg, Budget::UNLIMITED)
+                .result
+                .iter()
+                .map(|r| (r.candidate, r.blocking_index))
+                .collect();
+        assert_eq!(got, want);
+        assert!(
+            want.last().unwrap().1 > want[0].1,
+            "some sight lines are blocked"
+        );
+    }
+}

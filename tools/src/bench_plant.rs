@@ -1,8 +1,13 @@
 //! `phenotool bench sea|segment`: time the plant pipeline on a cloud file or a synthetic plant;
 //! prints one JSON line with per-run times (ms) and their median/min/max.
 //!
-//! `sea` times SEA + occlusion check (incl. the d1 voxelisation and index); `segment` times the
-//! whole analysis (voxelisation, SEA + occlusion, segmentation), i.e. the 150 ms target.
+//! `sea` times SEA + occlusion check (incl. the d1 voxelisation and index), then the occlusion-free
+//! optimizer ranking 50 cylinder viewpoints (the 20 ms target); `segment` times the whole
+//! analysis (voxelisation, SEA + occlusion, segmentation), i.e. the 150 ms target.
+//!
+//! `--plant thesis` (default) is the seeded thesis-sized plant (`SynthPlantParams::default`,
+//! 0.6 m); `--plant issue2` is the issue-2 benchmark plant (`SynthPlantParams::issue2_benchmark`,
+//! 1.5 m, 20 nodes, 1 mm noise) shared with `phenotool bench icp|voxel|ece|knn`.
 
 use anyhow::Context;
 use planner::io::read_cloud_file;
@@ -26,6 +31,15 @@ pub struct SeaArgs {
     /// Multiply the thesis lengths (see `phenotool analyze`).
     #[arg(long, default_value_t = 1.0)]
     pub length_scale: f64,
+    /// Synthetic plant when no --input: `thesis` (0.6 m) or `issue2` (1.5 m benchmark plant).
+    #[arg(long, value_enum, default_value_t = PlantKind::Thesis)]
+    pub plant: PlantKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlantKind {
+    Thesis,
+    Issue2,
 }
 
 #[derive(clap::Args)]
@@ -41,13 +55,22 @@ fn load(a: &SeaArgs) -> anyhow::Result<(Cloud, String)> {
             p.display().to_string(),
         ),
         None => {
-            let params = SynthPlantParams {
-                points: a.points,
-                ..Default::default()
+            let (params, tag) = match a.plant {
+                PlantKind::Thesis => (
+                    SynthPlantParams {
+                        points: a.points,
+                        ..Default::default()
+                    },
+                    "",
+                ),
+                PlantKind::Issue2 => (
+                    SynthPlantParams::issue2_benchmark(a.points, 0.001),
+                    ":issue2",
+                ),
             };
             (
                 SynthPlant::generate(&params, 1).cloud,
-                format!("synthetic:{}", a.points),
+                format!("synthetic{tag}:{}", a.points),
             )
         }
     })
@@ -114,7 +137,7 @@ pub fn sea(a: SeaArgs) -> anyhow::Result<()> {
             .map(|v| v.t_p_vp)
             .collect();
     let mut times = Vec::new();
-    let mut best = 0;
+    let mut ranked = Vec::new();
     for _ in 0..a.runs.max(1) {
         let t = Instant::now();
         let r = planner::plant::rank_viewpoints(
@@ -127,14 +150,21 @@ pub fn sea(a: SeaArgs) -> anyhow::Result<()> {
             Budget::UNLIMITED,
         );
         times.push(t.elapsed().as_secs_f64() * 1e3);
-        best = r.result.first().map_or(0, |x| x.blocking_index);
+        ranked = r.result;
     }
+    let bis: Vec<usize> = ranked.iter().map(|r| r.blocking_index).collect();
     stats(
         "optimizer_50_viewpoints",
         &name,
         cloud.len(),
         &mut times,
-        serde_json::json!({ "viewpoints": poses.len(), "best_bi": best }),
+        serde_json::json!({
+            "viewpoints": poses.len(),
+            "best_bi": bis.first().copied().unwrap_or(0),
+            "worst_bi": bis.last().copied().unwrap_or(0),
+            "total_bi": bis.iter().sum::<usize>(),
+            "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }),
     );
     Ok(())
 }

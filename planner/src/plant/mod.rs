@@ -5,6 +5,7 @@
 //! All inputs are in the plant frame `{P_i}` (root near the origin, z up) unless stated otherwise.
 //! Every algorithm has a typed config struct whose `Default` holds the thesis/spec values of §4.
 
+mod blocking;
 pub mod cluster;
 pub mod filter;
 pub mod headon;

@@ -1,10 +1,26 @@
 //! Criterion benchmark: one simulated D435 frame (848x480) of a 1.5 m plant, head-on, one core
 //! (issue 5 target: < 30 ms).
+//!
+//! Before criterion runs, each view is also rendered 40 times (`RENDER_LOOP_FRAMES`) in a plain loop that prints the
+//! wall time and the CPU time of this thread per frame (Linux `/proc/thread-self/schedstat`):
+//! on a shared, loaded machine the CPU time is the figure that does not include waiting for a
+//! core.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hal::sim::{view_pose, CameraMount, SimConfig, SimDepthCamera, SimShared, SimWorld, View};
 use nalgebra::Point3;
 use std::sync::Arc;
+use std::time::Instant;
+
+/// Nanoseconds this thread has run on a CPU (None where schedstat is unavailable).
+fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
 
 fn bench_render(c: &mut Criterion) {
     let mut cfg = SimConfig::default();
@@ -23,6 +39,25 @@ fn bench_render(c: &mut Criterion) {
     let mut cols = vec![[0u8; 3]; n];
     for (name, view) in [("head_on", View::HeadOn), ("side", View::Side)] {
         let pose = view_pose(&world, 3, view).expect("plant 3");
+        let frames: u32 = std::env::var("RENDER_LOOP_FRAMES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(40)
+            .max(1);
+        let (c0, t0) = (thread_cpu_ns(), Instant::now());
+        for _ in 0..frames {
+            std::hint::black_box(cam.render_from(&pose, &mut pts, &mut cols).expect("render"));
+        }
+        let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / frames as f64;
+        let cpu_ms = c0
+            .zip(thread_cpu_ns())
+            .map(|(a, b)| (b - a) as f64 * 1e-6 / frames as f64);
+        let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+        println!(
+            "render_848x480_1.5m_{name}: {frames} frames, wall {wall_ms:.2} ms/frame, thread CPU {} ms/frame, loadavg {}",
+            cpu_ms.map_or("n/a".into(), |c| format!("{c:.2}")),
+            load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
+        );
         c.bench_function(&format!("render_848x480_1.5m_{name}"), |b| {
             b.iter(|| cam.render_from(&pose, &mut pts, &mut cols).expect("render"))
         });

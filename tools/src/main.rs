@@ -6,6 +6,7 @@ mod analyze;
 mod audit;
 mod bench;
 mod bench_core;
+mod bench_ik;
 mod bench_plant;
 mod dump;
 mod sim_frame;
@@ -28,6 +29,8 @@ enum Cmd {
     /// Time one planner operation on cloud files; prints one JSON line.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
+    /// IK success rate, accuracy and solve-time percentiles; prints one JSON line.
+    BenchIk(bench_ik::Args),
     /// Run the offline plant pipeline on one merged plant cloud.
     Analyze(analyze::Args),
     /// Render one simulated camera frame to PLY.
@@ -48,6 +51,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Bench(c) => bench::run(c),
+        Cmd::BenchIk(a) => bench_ik::run(a),
         Cmd::Analyze(a) => analyze::run(a),
         Cmd::SimFrame(a) => sim_frame::run(a),
         Cmd::Tm(c) => tm::run(c),

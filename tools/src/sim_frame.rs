@@ -1,6 +1,9 @@
 //! `phenotool sim-frame`: renders one simulated D435 frame of a plant to PLY with
 //! `x y z red green blue label instance` (label 0 other, 1 stem, 2 petiole, 3 leaf, 4 fruit;
 //! instance 0 for non-organs, else `(plant + 1) * 1000 + organ`). Same arguments, same bytes.
+//! `--png` also writes the frame as a colour image (the camera's view: each returned point's
+//! colour at its pixel, black where there is no return), `--depth-png` the noise-free depth
+//! (near = bright, no return = black).
 
 use anyhow::Context;
 use hal::sim::ply::write_ply;
@@ -49,6 +52,26 @@ pub struct Args {
     pub config: Option<PathBuf>,
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write the colour image of the frame (PNG).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Also write the noise-free depth image of the frame (PNG, near = bright).
+    #[arg(long)]
+    pub depth_png: Option<PathBuf>,
+}
+
+/// Writes an RGB image (row-major, `w * h` pixels) as PNG.
+fn write_png(path: &std::path::Path, w: u32, h: u32, rgb: &[[u8; 3]]) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    let mut root = BitMapBackend::new(path, (w, h));
+    for (i, c) in rgb.iter().enumerate() {
+        let (x, y) = ((i as u32 % w) as i32, (i as u32 / w) as i32);
+        root.draw_pixel((x, y), RGBColor(c[0], c[1], c[2]).to_backend_color())
+            .map_err(|e| anyhow::anyhow!("drawing {}: {e:?}", path.display()))?;
+    }
+    root.present()
+        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", path.display()))?;
+    Ok(())
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -94,6 +117,32 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             *p = t_p_c * *p;
         }
     }
+    let (w, h) = (a.width, a.height);
+    if let Some(png) = &a.png {
+        let mut img = vec![[0u8; 3]; (w * h) as usize];
+        for (t, c) in cam.last_truth().iter().zip(&cols) {
+            img[t.pixel as usize] = *c;
+        }
+        write_png(png, w, h, &img)?;
+        println!("colour image -> {}", png.display());
+    }
+    if let Some(png) = &a.depth_png {
+        let depth = cam.last_depth();
+        let (zmin, zmax) = (cfg.camera.min_range_m as f32, cfg.camera.max_range_m as f32);
+        let img: Vec<[u8; 3]> = depth
+            .iter()
+            .map(|&z| {
+                if z <= 0.0 {
+                    [0, 0, 0]
+                } else {
+                    let g = (255.0 * (1.0 - (z - zmin) / (zmax - zmin))).clamp(16.0, 255.0) as u8;
+                    [g, g, g]
+                }
+            })
+            .collect();
+        write_png(png, w, h, &img)?;
+        println!("depth image -> {}", png.display());
+    }
     let labels: Vec<u8> = cam.last_truth().iter().map(|t| t.class as u8).collect();
     let inst: Vec<u32> = cam.last_truth().iter().map(|t| t.instance_id()).collect();
     let mut buf = Vec::with_capacity(64 + k * 20);
@@ -128,6 +177,8 @@ mod tests {
             ascii: false,
             config: None,
             out,
+            png: None,
+            depth_png: None,
         }
     }
 
@@ -153,9 +204,23 @@ mod tests {
         assert_ne!(ba, bc);
         let cloud = hal::sim::ply::read_ply(&ba).unwrap();
         assert!(!cloud.points.is_empty() && cloud.colors.len() == cloud.points.len());
-        for p in [a, b, c] {
+        for p in [&a, &b, &c] {
             std::fs::remove_file(p).ok();
         }
+        let png = d.join(format!("simframe_{pid}.png"));
+        let dpng = d.join(format!("simframe_depth_{pid}.png"));
+        run(Args {
+            png: Some(png.clone()),
+            depth_png: Some(dpng.clone()),
+            ..args(4, a.clone())
+        })
+        .unwrap();
+        for p in [&png, &dpng] {
+            let bytes = std::fs::read(p).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG", "{}", p.display());
+            std::fs::remove_file(p).ok();
+        }
+        std::fs::remove_file(&a).ok();
         assert!(run(Args {
             plant: 999,
             ..args(4, d.join("never.ply"))

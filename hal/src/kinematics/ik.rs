@@ -1,20 +1,29 @@
-//! Numerical inverse kinematics for the TM5-900 (ALGORITHMS.md §1.4; issue 4 "IK"): damped
-//! least squares with Levenberg–Marquardt damping adaptation, joint limits, several seeds and
-//! the solution closest to the current joints.
+//! Inverse kinematics for the TM5-900 (ALGORITHMS.md §1.4; issue 4 "IK"): closed-form solutions
+//! ([`super::analytic`]) refined by damped least squares with Levenberg–Marquardt damping
+//! adaptation, joint limits, and the solution closest to the current joints.
 //!
-//! Per iteration: geometric Jacobian `J` from the link frames (joint i turns about `z_{i-1}`),
-//! task error `e = [p_t - p ; log(R_t R^T)]` (world frame), step
+//! [`IkSolver::solve`]: the (up to eight) closed-form solutions of the pose are shifted by
+//! multiples of 2π per joint (where limits allow, J1/J6 span ±270°) to be nearest the current
+//! joints, those outside the limits are dropped, and the rest are tried in order of distance
+//! `sum |q - current|`. For the nominal table (and DeltaDH corrections of theta, a, d) the
+//! closed form is exact and the nearest one is returned after an FK check (no iteration). When
+//! the model is not exactly of the closed-form structure (DeltaDH alpha/beta) each candidate is
+//! refined by LM (below) and the first that converges wins; if none does, the purely numerical
+//! multi-seed search ([`IkSolver::solve_numeric`], the previous solver) runs as a fallback.
+//! An exact model with no closed-form solution inside the limits is `Unreachable` at once.
+//!
+//! LM (per iteration): geometric Jacobian `J` from the link frames (joint i turns about
+//! `z_{i-1}`), task error `e = [p_t - p ; log(R_t R^T)]` (world frame), step
 //! `dq = J^T (J J^T + lambda^2 I)^-1 e`; a step that lowers `|e|` is accepted and `lambda` halves,
 //! otherwise it is rejected and `lambda` doubles. Joints are clamped to their limits after each
-//! step. Seeds: the current joints first, then a fixed deterministic set (branch flips of the
-//! current joints, then seeded-random configurations). The first converged solution from the
-//! current joints is taken when found; otherwise the other seeds get a short first pass
-//! (`short_iters`), up to `max_solutions` converged solutions are compared and the one nearest
-//! the current joints wins; if none converged, the three best candidates are refined with the
-//! full budget. Finally each joint is
-//! shifted by multiples of 2π (where limits allow, J1/J6 span ±270°) to be nearest the current
-//! value. No heap allocation.
+//! step. Numerical seeds (fallback only): the current joints first, then a fixed deterministic
+//! set (branch flips of the current joints, then seeded-random configurations). The first
+//! converged solution from the current joints is taken when found; otherwise the other seeds get
+//! a short first pass (`short_iters`), up to `max_solutions` converged solutions are compared and
+//! the one nearest the current joints wins; if none converged, the three best candidates are
+//! refined with the full budget. No heap allocation anywhere.
 
+use super::analytic::{Tm5Analytic, MAX_ANALYTIC};
 use super::dh::Tm5Kinematics;
 use crate::types::Joints;
 use nalgebra::{Isometry3, Matrix6, UnitQuaternion, Vector3, Vector6};
@@ -57,6 +66,10 @@ impl Default for IkConfig {
     }
 }
 
+/// Closed-form candidates of an approximate model up to this far outside a joint limit are
+/// still refined (clamped to the limit first), rad.
+const APPROX_LIMIT_MARGIN_RAD: f64 = 0.02;
+
 /// Largest seed set.
 pub const MAX_SEEDS: usize = 32;
 
@@ -78,9 +91,11 @@ pub struct IkSolution {
     pub q_rad: Joints,
     pub pos_err_m: f64,
     pub rot_err_rad: f64,
-    /// 0 = the current joints; k > 0 = seed k-1 of the fixed set.
+    /// Where the solution came from: 0 = a closed-form branch (refined by LM when the model is
+    /// not exact) or, in the numerical search, the current joints; k > 0 = numerical seed k-1 of
+    /// the fixed set.
     pub seed: usize,
-    /// LM iterations summed over the seeds tried.
+    /// LM iterations summed over the seeds tried (0 = closed form, no refinement needed).
     pub iterations: u32,
 }
 
@@ -254,12 +269,139 @@ impl IkSolver {
         s
     }
 
-    /// Solves `fk(q) = target` for the flange pose `T_B_F`, preferring solutions near `current`.
-    pub fn solve(&self, target: &Isometry3<f64>, current: &Joints) -> Result<IkSolution, IkError> {
-        let finite = target.translation.vector.iter().all(|v| v.is_finite())
+    fn finite(target: &Isometry3<f64>, current: &Joints) -> bool {
+        target.translation.vector.iter().all(|v| v.is_finite())
             && target.rotation.coords.iter().all(|v| v.is_finite())
-            && current.iter().all(|v| v.is_finite());
-        if !finite {
+            && current.iter().all(|v| v.is_finite())
+    }
+
+    /// The closed-form solutions of `target` inside the joint limits, each joint shifted by
+    /// multiples of 2π to be nearest `current`, sorted by distance `sum |q - current|` (nearest
+    /// first). Exact when [`Tm5Analytic::is_exact`] holds for the model, otherwise approximate
+    /// (nominal structure). Returns how many entries of `out` were written.
+    pub fn closed_form_solutions(
+        &self,
+        target: &Isometry3<f64>,
+        current: &Joints,
+        out: &mut [Joints; MAX_ANALYTIC],
+    ) -> usize {
+        let an = Tm5Analytic::new(&self.kin);
+        self.closed_form_with(&an, target, current, out)
+    }
+
+    fn closed_form_with(
+        &self,
+        an: &Tm5Analytic,
+        target: &Isometry3<f64>,
+        current: &Joints,
+        out: &mut [Joints; MAX_ANALYTIC],
+    ) -> usize {
+        self.closed_form_flagged(an, target, current, out).0
+    }
+
+    /// As `closed_form_with`, plus whether the pose is at the wrist singularity.
+    fn closed_form_flagged(
+        &self,
+        an: &Tm5Analytic,
+        target: &Isometry3<f64>,
+        current: &Joints,
+        out: &mut [Joints; MAX_ANALYTIC],
+    ) -> (usize, bool) {
+        let mut raw = [[0.0; 6]; MAX_ANALYTIC];
+        let (n_raw, singular) = an.solve(target, current, &mut raw);
+        let mut dist = [0.0f64; MAX_ANALYTIC];
+        let mut n = 0;
+        // A model the closed form only approximates may have its solution just inside a limit
+        // while the approximate one is just outside: keep those, clamped, as refinement seeds.
+        let margin = if an.is_exact() {
+            0.0
+        } else {
+            APPROX_LIMIT_MARGIN_RAD
+        };
+        for q in raw[..n_raw].iter_mut() {
+            self.nearest_equivalent(q, current);
+            let inside = q
+                .iter()
+                .zip(&self.limits)
+                .all(|(v, (lo, hi))| *v >= *lo - margin && *v <= *hi + margin);
+            if !inside {
+                continue;
+            }
+            self.clamp(q);
+            // insertion by distance (stable: ties keep the branch order)
+            let d = Self::distance(q, current);
+            let mut k = n;
+            while k > 0 && dist[k - 1] > d {
+                dist[k] = dist[k - 1];
+                out[k] = out[k - 1];
+                k -= 1;
+            }
+            dist[k] = d;
+            out[k] = *q;
+            n += 1;
+        }
+        (n, singular)
+    }
+
+    /// Solves `fk(q) = target` for the flange pose `T_B_F`, preferring solutions near `current`
+    /// (closed form first, see the module documentation).
+    pub fn solve(&self, target: &Isometry3<f64>, current: &Joints) -> Result<IkSolution, IkError> {
+        if !Self::finite(target, current) {
+            return Err(IkError::InvalidInput);
+        }
+        let an = Tm5Analytic::new(&self.kin);
+        let mut cands = [[0.0; 6]; MAX_ANALYTIC];
+        let (n, singular) = self.closed_form_flagged(&an, target, current, &mut cands);
+        let mut iterations = 0;
+        for c in &cands[..n] {
+            let r = self.residual(target, &self.kin.fk(c));
+            if self.converged(&r) {
+                return Ok(IkSolution {
+                    q_rad: *c,
+                    pos_err_m: r.pos,
+                    rot_err_rad: r.rot,
+                    seed: 0,
+                    iterations,
+                });
+            }
+            // not exact (DeltaDH alpha/beta, or rounding at a singularity): refine. From a
+            // closed-form seed LM converges in a few iterations unless the solution it belongs
+            // to lies beyond a limit, so the short budget keeps such dead ends cheap.
+            let (mut q, r, it) = self.descend(target, c, self.cfg.short_iters);
+            iterations += it;
+            if self.converged(&r) {
+                self.nearest_equivalent(&mut q, current);
+                return Ok(IkSolution {
+                    q_rad: q,
+                    pos_err_m: r.pos,
+                    rot_err_rad: r.rot,
+                    seed: 0,
+                    iterations,
+                });
+            }
+        }
+        if an.is_exact() && !singular {
+            // The closed form is complete: nothing inside the limits. (At the wrist singularity
+            // it returns only two members of a continuous family: search numerically.) Report how close the LM
+            // gets from the current joints (diagnostics only).
+            let (_, r, _) = self.descend(target, current, self.cfg.short_iters);
+            return Err(IkError::Unreachable {
+                best_pos_err_m: r.pos,
+                best_rot_err_rad: r.rot,
+            });
+        }
+        self.solve_numeric(target, current)
+    }
+
+    /// The purely numerical solver (LM from the current joints, then the fixed seed set; see the
+    /// module documentation). `solve` uses it only as a fallback for models the closed form does
+    /// not describe exactly; kept public for comparison and diagnostics.
+    pub fn solve_numeric(
+        &self,
+        target: &Isometry3<f64>,
+        current: &Joints,
+    ) -> Result<IkSolution, IkError> {
+        if !Self::finite(target, current) {
             return Err(IkError::InvalidInput);
         }
         let mut iterations = 0;

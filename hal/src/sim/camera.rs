@@ -78,10 +78,10 @@ pub struct SimDepthCamera {
     dirs_g: Vec<V3>,
     depth: Vec<f32>,
     slot: Vec<u32>,
-    cos_inc: Vec<f32>,
-    normal_g: Vec<V3>,
-    /// (depth key | slot, pixel rect) per primitive in view, per frame.
-    order: Vec<(u64, (u16, u16, u16, u16))>,
+    /// Depth key | slot per primitive in view, per frame (sorted front to back).
+    order: Vec<u64>,
+    /// Pixel rectangle per slot (valid for the slots in `order`).
+    rects: Vec<(u16, u16, u16, u16)>,
     truth: Vec<PointTruth>,
     last_t_g_c: Isometry3<f64>,
     last_q: Joints,
@@ -123,9 +123,8 @@ impl SimDepthCamera {
             dirs,
             depth: vec![0.0; w * h],
             slot: vec![0; w * h],
-            cos_inc: vec![0.0; w * h],
-            normal_g: vec![V3::zeros(); w * h],
             order: Vec::with_capacity(n_slots),
+            rects: vec![(0, 0, 0, 0); n_slots],
             truth: Vec::with_capacity(w * h),
             last_t_g_c: Isometry3::identity(),
             last_q: [0.0; 6],
@@ -136,6 +135,12 @@ impl SimDepthCamera {
     /// Ground truth of the points of the last capture (same order, same length).
     pub fn last_truth(&self) -> &[PointTruth] {
         &self.truth
+    }
+    /// Noise-free depth image of the last capture (row-major `v * width + u`, metres along the
+    /// optical axis; 0 = no return: nothing hit, or closer than the minimum range). Evaluation
+    /// and visualisation only (a real D435 has no such thing).
+    pub fn last_depth(&self) -> &[f32] {
+        &self.depth
     }
     /// True camera pose `T_G_C` of the last capture.
     pub fn last_t_g_c(&self) -> Isometry3<f64> {
@@ -182,8 +187,10 @@ impl SimDepthCamera {
         let zmax = self.cfg.max_range_m as f32;
         let world = &*self.world;
         // pass 1: visibility. Exact ray casting, evaluated primitive-major: every primitive is
-        // tested only against the pixels of its projected bounding rectangle and a depth buffer
-        // keeps the closest hit (identical to a closest-hit ray cast, but coherent in memory).
+        // tested only against the pixels of its projected bounding rectangle (clipped at the
+        // camera plane; for larger rectangles only the rows' spans of the projected hull, with a
+        // margin) and a depth buffer keeps the closest hit (the same as a closest-hit ray cast,
+        // but coherent in memory; see `raster`).
         for i in 0..w * h {
             self.dirs_g[i] = rot * self.dirs[i];
             self.depth[i] = f32::INFINITY;
@@ -200,25 +207,8 @@ impl SimDepthCamera {
         for s in 0..world.slot_count() as u32 {
             let shape = world.shape(s);
             let mut pts = [V3::zeros(); 8];
-            let np = match *shape {
-                Shape::Triangle { v0, e1, e2 } => {
-                    pts[0] = v0;
-                    pts[1] = v0 + e1;
-                    pts[2] = v0 + e2;
-                    3
-                }
-                _ => {
-                    let bb = shape.aabb();
-                    for (k, p) in pts.iter_mut().enumerate() {
-                        *p = V3::new(
-                            if k & 1 == 0 { bb.min.x } else { bb.max.x },
-                            if k & 2 == 0 { bb.min.y } else { bb.max.y },
-                            if k & 4 == 0 { bb.min.z } else { bb.max.z },
-                        );
-                    }
-                    8
-                }
-            };
+            let np = corners(shape, &mut pts);
+            let mut pcs = [V3::zeros(); 8];
             let (mut u0, mut u1, mut v0, mut v1) = (
                 f32::INFINITY,
                 f32::NEG_INFINITY,
@@ -227,8 +217,8 @@ impl SimDepthCamera {
             );
             let mut zlo = f32::INFINITY;
             let mut behind = false;
-            for p in &pts[..np] {
-                let pc = rt * (p - o);
+            for (p, pc) in pts[..np].iter().zip(pcs.iter_mut()) {
+                *pc = rt * (p - o);
                 zlo = zlo.min(pc.z);
                 if pc.z <= 1e-3 {
                     behind = true;
@@ -243,42 +233,83 @@ impl SimDepthCamera {
             if zlo >= zmax || u0 == f32::INFINITY {
                 continue;
             }
-            let rect = if behind {
-                // crosses the camera plane: test the whole image
-                (0u16, (w - 1) as u16, 0u16, (h - 1) as u16)
-            } else {
-                if u1 < 0.0 || v1 < 0.0 || u0 > (w - 1) as f32 || v0 > (h - 1) as f32 {
-                    continue;
+            if behind {
+                // Crosses the camera plane. Hits have t > 1e-3, i.e. z_C > 1e-3 (the camera-frame
+                // ray has d_z = 1): they lie in the part of the primitive's hull in front of
+                // z_C = CLIP_Z < 1e-3, whose image is bounded by the projections of the hull's
+                // corners in front of that plane and of the hull edges' crossings with it.
+                let proj = |pc: &V3| (fx * pc.x / pc.z + cx, fy * pc.y / pc.z + cy);
+                let mut grow = |(u, v): (f32, f32)| {
+                    u0 = u0.min(u);
+                    u1 = u1.max(u);
+                    v0 = v0.min(v);
+                    v1 = v1.max(v);
+                };
+                for pc in &pcs[..np] {
+                    if pc.z > CLIP_Z {
+                        grow(proj(pc));
+                    }
                 }
-                (
-                    u0.max(0.0).floor() as u16,
-                    (u1.ceil() as usize).min(w - 1) as u16,
-                    v0.max(0.0).floor() as u16,
-                    (v1.ceil() as usize).min(h - 1) as u16,
-                )
-            };
-            self.order
-                .push(((zlo.max(0.0).to_bits() as u64) << 32 | s as u64, rect));
-        }
-        // front-to-back (ties by slot: deterministic) so the depth test culls hidden primitives
-        self.order.sort_unstable_by_key(|e| e.0);
-        for &(key, (ua, ub, va, vb)) in self.order.iter() {
-            let s = key as u32;
-            let zlo = f32::from_bits((key >> 32) as u32);
-            let shape = world.shape(s);
-            for v in va as usize..=vb as usize {
-                let row = v * w;
-                for i in row + ua as usize..=row + ub as usize {
-                    let best = self.depth[i];
-                    if best <= zlo {
-                        continue;
+                let edges: &[(usize, usize)] = if np == 3 { &TRI_EDGES } else { &BOX_EDGES };
+                for &(a, b) in edges {
+                    let (pa, pb) = (pcs[a], pcs[b]);
+                    if (pa.z > CLIP_Z) != (pb.z > CLIP_Z) {
+                        let f = (CLIP_Z - pa.z) / (pb.z - pa.z);
+                        let mut x = pa + (pb - pa) * f;
+                        x.z = CLIP_Z;
+                        grow(proj(&x));
                     }
-                    if let Some(t) = shape.hit(&o, &self.dirs_g[i], 1e-3, best.min(zmax)) {
-                        self.depth[i] = t;
-                        self.slot[i] = s;
-                    }
+                }
+                // one pixel of slack for the rounding of the projections
+                u0 -= 1.0;
+                v0 -= 1.0;
+                u1 += 1.0;
+                v1 += 1.0;
+                if !(u0.is_finite() && u1.is_finite() && v0.is_finite() && v1.is_finite()) {
+                    (u0, v0, u1, v1) = (0.0, 0.0, (w - 1) as f32, (h - 1) as f32);
                 }
             }
+            if u1 < 0.0 || v1 < 0.0 || u0 > (w - 1) as f32 || v0 > (h - 1) as f32 {
+                continue;
+            }
+            let rect = (
+                u0.max(0.0).floor() as u16,
+                (u1.ceil().min((w - 1) as f32) as usize).min(w - 1) as u16,
+                v0.max(0.0).floor() as u16,
+                (v1.ceil().min((h - 1) as f32) as usize).min(h - 1) as u16,
+            );
+            self.rects[s as usize] = rect;
+            self.order
+                .push((zlo.max(0.0).to_bits() as u64) << 32 | s as u64);
+        }
+        // front-to-back (ties by slot: deterministic) so the depth test culls hidden primitives
+        self.order.sort_unstable();
+        let proj = Projector {
+            rt,
+            o,
+            fx,
+            fy,
+            cx,
+            cy,
+        };
+        let mut fb = FrameBuffers {
+            w,
+            depth: &mut self.depth,
+            slot: &mut self.slot,
+            dirs: &self.dirs_g,
+            zmax,
+        };
+        for &key in self.order.iter() {
+            let s = key as u32;
+            let zlo = f32::from_bits((key >> 32) as u32);
+            raster(
+                &mut fb,
+                &proj,
+                world.shape(s),
+                s,
+                zlo,
+                self.rects[s as usize],
+            );
         }
         for i in 0..w * h {
             let d = self.dirs_g[i];
@@ -289,15 +320,9 @@ impl SimDepthCamera {
                     self.slot[i] = FLOOR_SLOT;
                 }
             }
-            let t = self.depth[i];
-            if self.slot[i] == NONE_SLOT || t < zmin {
+            if self.slot[i] == NONE_SLOT || self.depth[i] < zmin {
                 self.depth[i] = 0.0;
-                continue;
             }
-            let p = o + d * t;
-            let n = world.normal(self.slot[i], &p);
-            self.cos_inc[i] = n.dot(&d).abs() / d.norm();
-            self.normal_g[i] = n;
         }
         // pass 2: sensor effects, colour, output
         let cfg = &self.cfg;
@@ -325,7 +350,11 @@ impl SimDepthCamera {
                 if (r_drop as f64) < cfg.random_dropout_prob {
                     continue;
                 }
-                let c = self.cos_inc[i];
+                // incidence (same arithmetic as a separate normal pass, only where needed)
+                let s = self.slot[i];
+                let dgi = self.dirs_g[i];
+                let nrm_g = world.normal(s, &(o + dgi * z));
+                let c = nrm_g.dot(&dgi).abs() / dgi.norm();
                 if c < cos_max {
                     continue;
                 }
@@ -361,7 +390,6 @@ impl SimDepthCamera {
                 let zn = z + k_sigma * z * z * noise;
                 let dc = self.dirs[i];
                 points[n_out] = Point3::new(dc.x * zn, dc.y * zn, zn);
-                let s = self.slot[i];
                 let m = world.meta(s);
                 if !colors.is_empty() {
                     let dg = rot * dc;
@@ -370,7 +398,7 @@ impl SimDepthCamera {
                         Material::Board(b) => world.board_color(b, &pg),
                         _ => m.color,
                     };
-                    let mut nrm = self.normal_g[i];
+                    let mut nrm = nrm_g;
                     if nrm.dot(&dg) > 0.0 {
                         nrm = -nrm;
                     }
@@ -381,9 +409,8 @@ impl SimDepthCamera {
                     };
                     let lum = (amb + (1.0 - amb) * lam) * (1.0 + jit * (2.0 * r_jit - 1.0));
                     let tint = [1.02f32, 1.0, 0.98];
-                    colors[n_out] = std::array::from_fn(|k| {
-                        (base[k] as f32 * lum * tint[k]).round().clamp(0.0, 255.0) as u8
-                    });
+                    colors[n_out] =
+                        std::array::from_fn(|k| round_u8(base[k] as f32 * lum * tint[k]));
                 }
                 self.truth.push(PointTruth {
                     class: m.class,
@@ -420,6 +447,382 @@ impl DepthCamera for SimDepthCamera {
             n_points: n,
             seq: self.seq,
         })
+    }
+}
+
+/// `x.round().clamp(0.0, 255.0) as u8` without the libm call: for `x >= 0` rounding half away
+/// from zero is `trunc(x) + (x - trunc(x) >= 0.5)` and `x - trunc(x)` is exact; negative values,
+/// NaN and values beyond 255 give the same 0 / 255 as the original expression.
+#[inline(always)]
+fn round_u8(x: f32) -> u8 {
+    let i = x as i32; // truncates toward zero, saturates, NaN -> 0
+    let r = if x - i as f32 >= 0.5 { i + 1 } else { i };
+    r.clamp(0, 255) as u8
+}
+
+/// Clip plane (camera frame z) for primitives crossing the camera plane; below the ray cast's
+/// `t_min` = 1e-3 so that it is conservative.
+const CLIP_Z: f32 = 0.5e-3;
+const TRI_EDGES: [(usize, usize); 3] = [(0, 1), (1, 2), (2, 0)];
+/// Edges of the box whose corner `k` has bit 0/1/2 = max x/y/z.
+const BOX_EDGES: [(usize, usize); 12] = [
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (6, 7),
+    (0, 2),
+    (1, 3),
+    (4, 6),
+    (5, 7),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+];
+
+/// The points whose projections bound a primitive's image: a triangle's vertices, else the
+/// corners of its bounding box. Returns the count.
+fn corners(shape: &Shape, pts: &mut [V3; 8]) -> usize {
+    match *shape {
+        Shape::Triangle { v0, e1, e2 } => {
+            pts[0] = v0;
+            pts[1] = v0 + e1;
+            pts[2] = v0 + e2;
+            3
+        }
+        _ => {
+            let bb = shape.aabb();
+            for (k, p) in pts.iter_mut().enumerate() {
+                *p = V3::new(
+                    if k & 1 == 0 { bb.min.x } else { bb.max.x },
+                    if k & 2 == 0 { bb.min.y } else { bb.max.y },
+                    if k & 4 == 0 { bb.min.z } else { bb.max.z },
+                );
+            }
+            8
+        }
+    }
+}
+
+/// Camera pose and intrinsics of one frame (f32, as the projection pass uses them).
+struct Projector {
+    rt: nalgebra::Rotation3<f32>,
+    o: V3,
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+}
+
+/// The per-pixel buffers of the visibility pass.
+struct FrameBuffers<'a> {
+    w: usize,
+    depth: &'a mut [f32],
+    slot: &'a mut [u32],
+    dirs: &'a [V3],
+    zmax: f32,
+}
+
+/// Ray parameter bounds of `Shape::hit` in the visibility pass.
+const T_MIN: f32 = 1e-3;
+
+/// Margin (pixels) of the convex spans: far above the rounding of the projections and of the
+/// hit tests (~1e-3 px; < 0.1 px even for points 1 mm in front of the camera).
+const SPAN_MARGIN_PX: f64 = 0.25;
+
+/// Rectangles of at most this many pixels are tested whole (no hull).
+const SPAN_MIN_RECT_PX: usize = 24;
+
+/// Conservative per-row pixel spans of the convex hull of up to 8 projected points: the pixels
+/// whose centres lie within `SPAN_MARGIN_PX` of it. Edge `k`: `a x + b y + c >= 0` inside.
+struct ConvexSpans {
+    n: usize,
+    a: [f64; 8],
+    b: [f64; 8],
+    c: [f64; 8],
+}
+
+#[inline]
+fn cross2(o: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
+    (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+}
+
+impl ConvexSpans {
+    /// Hull of the camera-frame points `pcs` (all must be in front of the camera). None when
+    /// the projection is (nearly) degenerate or huge: then the whole rectangle is tested.
+    fn new(pj: &Projector, pcs: &[V3]) -> Option<ConvexSpans> {
+        let mut p = [(0.0f64, 0.0f64); 8];
+        let n = pcs.len().min(8);
+        for (q, pc) in p.iter_mut().zip(&pcs[..n]) {
+            if pc.z <= 1e-3 {
+                return None;
+            }
+            let z = pc.z as f64;
+            *q = (
+                pj.fx as f64 * pc.x as f64 / z + pj.cx as f64,
+                pj.fy as f64 * pc.y as f64 / z + pj.cy as f64,
+            );
+            if !(q.0.abs() < 1e6 && q.1.abs() < 1e6) {
+                return None;
+            }
+        }
+        let pts = &mut p[..n];
+        pts.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.total_cmp(&y.1)));
+        // Andrew's monotone chain, counter-clockwise (y down: "counter-clockwise" in the maths
+        // sense of the (x, y) coordinates, which is all the edge test needs)
+        let mut hull = [(0.0f64, 0.0f64); 17];
+        let mut k = 0;
+        for &q in pts.iter() {
+            while k >= 2 && cross2(hull[k - 2], hull[k - 1], q) <= 0.0 {
+                k -= 1;
+            }
+            hull[k] = q;
+            k += 1;
+        }
+        let lower = k + 1;
+        for &q in pts.iter().rev().skip(1) {
+            while k >= lower && cross2(hull[k - 2], hull[k - 1], q) <= 0.0 {
+                k -= 1;
+            }
+            hull[k] = q;
+            k += 1;
+        }
+        let m = k.saturating_sub(1); // last point repeats the first
+        if !(3..=8).contains(&m) {
+            return None;
+        }
+        let mut area = 0.0;
+        for i in 0..m {
+            let (a, b) = (hull[i], hull[(i + 1) % m]);
+            area += a.0 * b.1 - a.1 * b.0;
+        }
+        if area.is_nan() || area * 0.5 < 1.0 {
+            return None;
+        }
+        let mut sp = ConvexSpans {
+            n: m,
+            a: [0.0; 8],
+            b: [0.0; 8],
+            c: [0.0; 8],
+        };
+        for i in 0..m {
+            let (pa, pb) = (hull[i], hull[(i + 1) % m]);
+            let (ex, ey) = (pb.0 - pa.0, pb.1 - pa.1);
+            // E(x, y) = ex (y - ay) - ey (x - ax) >= 0 on the inner side
+            sp.a[i] = -ey;
+            sp.b[i] = ex;
+            sp.c[i] = ey * pa.0 - ex * pa.1 + SPAN_MARGIN_PX * (ex * ex + ey * ey).sqrt();
+        }
+        Some(sp)
+    }
+
+    /// Pixel range `[lo, hi]` of row `y` within `[u0, u1]` (empty when lo > hi).
+    #[inline]
+    fn row(&self, y: f64, u0: usize, u1: usize) -> (usize, usize) {
+        let (mut lo, mut hi) = (u0 as f64, u1 as f64);
+        for k in 0..self.n {
+            let bc = self.b[k] * y + self.c[k];
+            let a = self.a[k];
+            if a > 0.0 {
+                lo = lo.max(-bc / a);
+            } else if a < 0.0 {
+                hi = hi.min(-bc / a);
+            } else if bc < 0.0 {
+                return (1, 0);
+            }
+        }
+        if lo.is_nan() || hi.is_nan() || lo > hi {
+            return (1, 0);
+        }
+        // lo >= u0 >= 0 and hi >= lo: truncation is floor, ceil by one comparison
+        let l = lo as usize;
+        let l = if (l as f64) < lo { l + 1 } else { l };
+        (l, hi as usize)
+    }
+}
+
+/// Tests one primitive against the pixels of its rectangle (a conservative subset of them for
+/// triangles) and keeps the closest hit per pixel. The kernels perform exactly the
+/// floating-point operations of [`Shape::hit`] in the same order, with the parts that do not
+/// depend on the ray direction (the ray origin is the camera centre for every pixel) computed
+/// once per primitive: results are bit-identical to `Shape::hit` (the test
+/// `visibility_pass_matches_the_bvh_ray_cast` checks the depth image against `SimWorld::cast`).
+#[inline(never)]
+fn raster(
+    fb: &mut FrameBuffers,
+    pj: &Projector,
+    shape: &Shape,
+    s: u32,
+    zlo: f32,
+    (ua, ub, va, vb): (u16, u16, u16, u16),
+) {
+    let (ua, ub, va, vb) = (ua as usize, ub as usize, va as usize, vb as usize);
+    let w = fb.w;
+    let o = pj.o;
+    // Generic row loop: `span(v)` gives the pixel range of row v, `hit(d)` the kernel.
+    macro_rules! rows {
+        ($span:expr, $hit:expr) => {{
+            for v in va..=vb {
+                let (lo, hi) = $span(v);
+                if lo > hi {
+                    continue;
+                }
+                let row = v * w;
+                for i in row + lo..=row + hi {
+                    let best = fb.depth[i];
+                    if best <= zlo {
+                        continue;
+                    }
+                    let d = &fb.dirs[i];
+                    if let Some(t) = $hit(d, best.min(fb.zmax)) {
+                        fb.depth[i] = t;
+                        fb.slot[i] = s;
+                    }
+                }
+            }
+        }};
+    }
+    let full = |_v: usize| (ua, ub);
+    // building the hull costs about as much as testing a few dozen pixels
+    let worth_spans = (ub - ua + 1) * (vb - va + 1) > SPAN_MIN_RECT_PX;
+    match *shape {
+        Shape::Triangle { v0, e1, e2 } => {
+            // Moller-Trumbore with the origin terms hoisted
+            let sv = o - v0;
+            let q = sv.cross(&e1);
+            let tq = e2.dot(&q);
+            let hit = |d: &V3, t_max: f32| -> Option<f32> {
+                let p = d.cross(&e2);
+                let det = e1.dot(&p);
+                if det == 0.0 {
+                    return None;
+                }
+                let inv = 1.0 / det;
+                let u = sv.dot(&p) * inv;
+                if !(0.0..=1.0).contains(&u) {
+                    return None;
+                }
+                let v = d.dot(&q) * inv;
+                if v < 0.0 || u + v > 1.0 {
+                    return None;
+                }
+                let t = tq * inv;
+                (t > T_MIN && t < t_max).then_some(t)
+            };
+            let vs = [v0, v0 + e1, v0 + e2];
+            let spans = worth_spans
+                .then(|| ConvexSpans::new(pj, &vs.map(|p| pj.rt * (p - o))))
+                .flatten();
+            match spans {
+                Some(sp) => rows!(|v: usize| sp.row(v as f64, ua, ub), hit),
+                None => rows!(full, hit),
+            }
+        }
+        Shape::Capsule { a, b, r } => {
+            let ba = b - a;
+            let oa = o - a;
+            let baba = ba.dot(&ba);
+            let baoa = ba.dot(&oa);
+            let oaoa = oa.dot(&oa);
+            let qc = baba * oaoa - baoa * baoa - r * r * baba;
+            let cap_a = SphereK::new(&o, &a, r);
+            let cap_b = SphereK::new(&o, &b, r);
+            let hit = |d: &V3, t_max: f32| -> Option<f32> {
+                let bard = ba.dot(d);
+                let rdoa = d.dot(&oa);
+                let dd = d.dot(d);
+                let qa = baba * dd - bard * bard;
+                let qb = baba * rdoa - baoa * bard;
+                let h = qb * qb - qa * qc;
+                if h < 0.0 {
+                    return None;
+                }
+                if qa > 1e-12 {
+                    let t = (-qb - h.sqrt()) / qa;
+                    let y = baoa + t * bard;
+                    if y > 0.0 && y < baba {
+                        return (t > T_MIN && t < t_max).then_some(t);
+                    }
+                    let cap = if y <= 0.0 { &cap_a } else { &cap_b };
+                    return cap.hit(d, t_max);
+                }
+                let ta = cap_a.hit(d, t_max);
+                let tb = cap_b.hit(d, t_max);
+                match (ta, tb) {
+                    (Some(x), Some(y)) => Some(x.min(y)),
+                    (x, y) => x.or(y),
+                }
+            };
+            // bounding prism of the capsule: the segment extended by r, +-r across it
+            let l = baba.sqrt();
+            let spans = if l > 1e-9 && worth_spans {
+                let ax = ba / l;
+                let u = if ax.x.abs() < 0.9 { V3::x() } else { V3::y() };
+                let u = ax.cross(&u).normalize() * (r * 1.001);
+                let v = ax.cross(&u);
+                let (p0, p1) = (a - ax * (r * 1.001), b + ax * (r * 1.001));
+                let mut pcs = [V3::zeros(); 8];
+                for (k, pc) in pcs.iter_mut().enumerate() {
+                    let base = if k & 4 == 0 { p0 } else { p1 };
+                    let su = if k & 1 == 0 { u } else { -u };
+                    let sv = if k & 2 == 0 { v } else { -v };
+                    *pc = pj.rt * (base + su + sv - o);
+                }
+                ConvexSpans::new(pj, &pcs)
+            } else {
+                None
+            };
+            match spans {
+                Some(sp) => rows!(|v: usize| sp.row(v as f64, ua, ub), hit),
+                None => rows!(full, hit),
+            }
+        }
+        Shape::Sphere { c, r } => {
+            let k = SphereK::new(&o, &c, r);
+            rows!(full, |d: &V3, t_max: f32| k.hit(d, t_max))
+        }
+        Shape::Box { .. } => {
+            let hit = |d: &V3, t_max: f32| shape.hit(&o, d, T_MIN, t_max);
+            let spans = worth_spans
+                .then(|| {
+                    let mut pts = [V3::zeros(); 8];
+                    corners(shape, &mut pts);
+                    ConvexSpans::new(pj, &pts.map(|p| pj.rt * (p - o)))
+                })
+                .flatten();
+            match spans {
+                Some(sp) => rows!(|v: usize| sp.row(v as f64, ua, ub), hit),
+                None => rows!(full, hit),
+            }
+        }
+    }
+}
+
+/// Ray-sphere test with the origin terms hoisted (the arithmetic of `Shape::hit` for spheres).
+struct SphereK {
+    oc: V3,
+    cc: f32,
+}
+
+impl SphereK {
+    #[inline]
+    fn new(o: &V3, c: &V3, r: f32) -> SphereK {
+        let oc = o - c;
+        SphereK {
+            oc,
+            cc: oc.norm_squared() - r * r,
+        }
+    }
+    #[inline(always)]
+    fn hit(&self, d: &V3, t_max: f32) -> Option<f32> {
+        let a = d.norm_squared();
+        let b = d.dot(&self.oc);
+        let h = b * b - a * self.cc;
+        if h < 0.0 {
+            return None;
+        }
+        let t = (-b - h.sqrt()) / a;
+        (t > T_MIN && t < t_max).then_some(t)
     }
 }
 

@@ -362,11 +362,13 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         }
     };
     let mut next_counters = Duration::from_secs(1);
+    let mut last_logged = Duration::ZERO;
     while !rt.is_finished() {
         std::thread::sleep(Duration::from_millis(20));
         let now = clock.now();
         if !rig.counters.is_empty() && !virtual_clock && now >= next_counters {
             log_counters(now);
+            last_logged = now;
             next_counters = now + Duration::from_secs(1);
         }
     }
@@ -393,7 +395,9 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         "end_of_row"
     };
     let t_end = Duration::from_secs_f64(mission_s);
-    log_counters(t_end);
+    // The closing records go last, after any periodic counters logged while the rt thread ended.
+    let t_close = t_end.max(last_logged);
+    log_counters(t_close);
     // Wall-clock figures are not deterministic: on the virtual clock the log gets the tick
     // counts only (the report keeps the measured histograms), so logs stay byte-identical.
     let logged_ticks = if virtual_clock {
@@ -405,9 +409,9 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     } else {
         ticks.clone()
     };
-    log.log_at(t_end, Record::TickHistograms(logged_ticks));
+    log.log_at(t_close, Record::TickHistograms(logged_ticks));
     log.log_at(
-        t_end,
+        t_close,
         Record::Summary(RunSummary {
             t: t_end,
             plants: records.len() as u32,

@@ -22,7 +22,71 @@ fn thread_cpu_ns() -> Option<u64> {
         .ok()
 }
 
+/// FNV-1a over bytes.
+fn fnv(h: &mut u64, bytes: &[u8]) {
+    for &b in bytes {
+        *h ^= b as u64;
+        *h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+}
+
+/// `RENDER_HASH=1`: prints a hash of 63 frames (3 seeds x up to 7 plants x 3 views: points,
+/// colours, truth, depth image) to prove that optimisations keep the output bit-identical.
+fn hash_frames() {
+    let mut all = 0xcbf2_9ce4_8422_2325u64;
+    let mut n_frames = 0;
+    for seed in [1u64, 7, 42] {
+        let mut cfg = SimConfig::default();
+        cfg.plant.fixed_height_m = Some(1.5);
+        let world = Arc::new(SimWorld::new(&cfg.world, &cfg.plant, seed));
+        let shared = Arc::new(SimShared::new([0.0; 6], cfg.ugv.start_xy_yaw));
+        let mut cam = SimDepthCamera::new(
+            world.clone(),
+            shared,
+            CameraMount::from_config(&cfg),
+            &cfg.camera,
+            seed,
+        );
+        let n = cam.max_points();
+        let mut pts = vec![Point3::origin(); n];
+        let mut cols = vec![[0u8; 3]; n];
+        for plant in 0..world.plants().len().min(7) {
+            for view in [View::HeadOn, View::Side, View::Top] {
+                let pose = view_pose(&world, plant, view).expect("plant");
+                let k = cam.render_from(&pose, &mut pts, &mut cols).expect("render");
+                let mut h = 0xcbf2_9ce4_8422_2325u64;
+                for p in &pts[..k] {
+                    for c in p.coords.iter() {
+                        fnv(&mut h, &c.to_bits().to_le_bytes());
+                    }
+                }
+                for c in &cols[..k] {
+                    fnv(&mut h, c);
+                }
+                for t in cam.last_truth() {
+                    fnv(&mut h, &[t.class as u8]);
+                    fnv(&mut h, &t.plant.to_le_bytes());
+                    fnv(&mut h, &t.organ.to_le_bytes());
+                    fnv(&mut h, &t.z_true_m.to_bits().to_le_bytes());
+                    fnv(&mut h, &t.pixel.to_le_bytes());
+                }
+                for d in cam.last_depth() {
+                    fnv(&mut h, &d.to_bits().to_le_bytes());
+                }
+                fnv(&mut all, &h.to_le_bytes());
+                n_frames += 1;
+                println!("hash seed {seed} plant {plant} {view:?}: {k} points {h:016x}");
+            }
+        }
+    }
+    println!("hash of {n_frames} frames: {all:016x}");
+}
+
 fn bench_render(c: &mut Criterion) {
+    if std::env::var_os("RENDER_HASH").is_some() {
+        hash_frames();
+        return;
+    }
     let mut cfg = SimConfig::default();
     cfg.plant.fixed_height_m = Some(1.5);
     let world = Arc::new(SimWorld::new(&cfg.world, &cfg.plant, 7));

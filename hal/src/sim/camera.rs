@@ -74,15 +74,22 @@ pub struct SimDepthCamera {
     intr: Intrinsics,
     rng: ChaCha8Rng,
     seq: u64,
-    dirs: Vec<V3>,
+    /// Camera-frame ray direction of pixel (u, v): `(ray_x[u], ray_y[v], 1)`.
+    ray_x: Vec<f32>,
+    ray_y: Vec<f32>,
     dirs_g: Vec<V3>,
     depth: Vec<f32>,
     slot: Vec<u32>,
     /// Depth key | slot per primitive in view, per frame (sorted front to back).
     order: Vec<u64>,
+    /// Scratch of the radix sort of `order`.
+    order_tmp: Vec<u64>,
     /// Pixel rectangle per slot (valid for the slots in `order`).
     rects: Vec<(u16, u16, u16, u16)>,
     truth: Vec<PointTruth>,
+    /// Unit normal per triangle slot (`Shape::normal_at`, which for a triangle does not depend
+    /// on the point), zero for other shapes.
+    tri_normal: Vec<V3>,
     last_t_g_c: Isometry3<f64>,
     last_q: Joints,
     light_g: V3,
@@ -99,16 +106,18 @@ impl SimDepthCamera {
         let intr = d435_intrinsics(cfg);
         let n_slots = world.slot_count();
         let (w, h) = (cfg.width as usize, cfg.height as usize);
-        let mut dirs = Vec::with_capacity(w * h);
-        for v in 0..h {
-            for u in 0..w {
-                dirs.push(V3::new(
-                    ((u as f64 - intr.cx) / intr.fx) as f32,
-                    ((v as f64 - intr.cy) / intr.fy) as f32,
-                    1.0,
-                ));
-            }
-        }
+        let ray_x = (0..w)
+            .map(|u| ((u as f64 - intr.cx) / intr.fx) as f32)
+            .collect();
+        let ray_y = (0..h)
+            .map(|v| ((v as f64 - intr.cy) / intr.fy) as f32)
+            .collect();
+        let tri_normal = (0..n_slots as u32)
+            .map(|s| match world.shape(s) {
+                t @ Shape::Triangle { .. } => t.normal_at(&V3::zeros()),
+                _ => V3::zeros(),
+            })
+            .collect();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(0xCA11);
         SimDepthCamera {
@@ -120,12 +129,15 @@ impl SimDepthCamera {
             rng,
             seq: 0,
             dirs_g: vec![V3::zeros(); w * h],
-            dirs,
+            ray_x,
+            ray_y,
             depth: vec![0.0; w * h],
             slot: vec![0; w * h],
             order: Vec::with_capacity(n_slots),
+            order_tmp: Vec::with_capacity(n_slots),
             rects: vec![(0, 0, 0, 0); n_slots],
             truth: Vec::with_capacity(w * h),
+            tri_normal,
             last_t_g_c: Isometry3::identity(),
             last_q: [0.0; 6],
             light_g: V3::new(0.2, -0.6, 0.75).normalize(),
@@ -162,7 +174,7 @@ impl SimDepthCamera {
     }
     /// The maximum number of points a frame can have (size the caller's pool with this).
     pub fn max_points(&self) -> usize {
-        self.dirs.len()
+        self.dirs_g.len()
     }
 
     /// Renders one frame from an explicit camera pose `T_G_C` (used by `capture` and by tools).
@@ -191,11 +203,13 @@ impl SimDepthCamera {
         // camera plane; for larger rectangles only the rows' spans of the projected hull, with a
         // margin) and a depth buffer keeps the closest hit (the same as a closest-hit ray cast,
         // but coherent in memory; see `raster`).
-        for i in 0..w * h {
-            self.dirs_g[i] = rot * self.dirs[i];
-            self.depth[i] = f32::INFINITY;
-            self.slot[i] = NONE_SLOT;
+        for (row, &y) in self.dirs_g.chunks_exact_mut(w).zip(&self.ray_y) {
+            for (dg, &x) in row.iter_mut().zip(&self.ray_x) {
+                *dg = rot * V3::new(x, y, 1.0);
+            }
         }
+        self.depth.fill(f32::INFINITY);
+        self.slot.fill(NONE_SLOT);
         let rt = rot.transpose();
         let (fx, fy, cx, cy) = (
             self.intr.fx as f32,
@@ -283,7 +297,7 @@ impl SimDepthCamera {
                 .push((zlo.max(0.0).to_bits() as u64) << 32 | s as u64);
         }
         // front-to-back (ties by slot: deterministic) so the depth test culls hidden primitives
-        self.order.sort_unstable();
+        radix_sort(&mut self.order, &mut self.order_tmp);
         let proj = Projector {
             rt,
             o,
@@ -311,19 +325,22 @@ impl SimDepthCamera {
                 self.rects[s as usize],
             );
         }
-        for i in 0..w * h {
-            let d = self.dirs_g[i];
-            if d.z < 0.0 {
-                let t = -o.z / d.z;
-                if t < self.depth[i] && t < zmax {
-                    self.depth[i] = t;
-                    self.slot[i] = FLOOR_SLOT;
-                }
-            }
-            if self.slot[i] == NONE_SLOT || self.depth[i] < zmin {
-                self.depth[i] = 0.0;
-            }
+        // the floor and the range limits are applied one row ahead of pass 2 (which reads the
+        // rows above and below), while the rows are in cache
+        macro_rules! finish {
+            ($v:expr) => {{
+                let r = $v * w..($v + 1) * w;
+                finish_row(
+                    &self.dirs_g[r.clone()],
+                    &mut self.depth[r.clone()],
+                    &mut self.slot[r],
+                    o.z,
+                    zmin,
+                    zmax,
+                )
+            }};
         }
+        finish!(0);
         // pass 2: sensor effects, colour, output
         let cfg = &self.cfg;
         let cos_max = cfg.grazing_max_deg.to_radians().cos() as f32;
@@ -335,6 +352,9 @@ impl SimDepthCamera {
         let mut n_out = 0usize;
         let mut prng = SplitMix64(self.rng.next_u64());
         for v in 0..h {
+            if v + 1 < h {
+                finish!(v + 1);
+            }
             for u in 0..w {
                 let i = v * w + u;
                 let z = self.depth[i];
@@ -353,7 +373,16 @@ impl SimDepthCamera {
                 // incidence (same arithmetic as a separate normal pass, only where needed)
                 let s = self.slot[i];
                 let dgi = self.dirs_g[i];
-                let nrm_g = world.normal(s, &(o + dgi * z));
+                let pg = o + dgi * z;
+                // = world.normal(s, &pg), with the triangles' normals cached
+                let nrm_g = if s == FLOOR_SLOT {
+                    V3::z()
+                } else {
+                    match world.shape(s) {
+                        Shape::Triangle { .. } => self.tri_normal[s as usize],
+                        shape => shape.normal_at(&pg),
+                    }
+                };
                 let c = nrm_g.dot(&dgi).abs() / dgi.norm();
                 if c < cos_max {
                     continue;
@@ -361,39 +390,33 @@ impl SimDepthCamera {
                 if c < cos_soft && r_graze < (cos_soft - c) / (cos_soft - cos_max) {
                     continue;
                 }
-                let mut edge = false;
-                let jump = cfg.edge_jump_rel as f32 * z;
-                let mut check = |j: usize| {
-                    let zn = self.depth[j];
-                    if zn > 0.0 && z - zn > jump {
-                        edge = true;
+                // the far side of a depth edge drops with probability `edge_dropout_prob`: the
+                // neighbours only matter when the draw says "drop"
+                if (r_edge as f64) < cfg.edge_dropout_prob {
+                    let jump = cfg.edge_jump_rel as f32 * z;
+                    let depth = &self.depth;
+                    let is_edge = |j: usize| {
+                        let zn = depth[j];
+                        zn > 0.0 && z - zn > jump
+                    };
+                    if (u > 0 && is_edge(i - 1))
+                        || (u + 1 < w && is_edge(i + 1))
+                        || (v > 0 && is_edge(i - w))
+                        || (v + 1 < h && is_edge(i + w))
+                    {
+                        continue;
                     }
-                };
-                if u > 0 {
-                    check(i - 1);
-                }
-                if u + 1 < w {
-                    check(i + 1);
-                }
-                if v > 0 {
-                    check(i - w);
-                }
-                if v + 1 < h {
-                    check(i + w);
-                }
-                if edge && (r_edge as f64) < cfg.edge_dropout_prob {
-                    continue;
                 }
                 if n_out >= points.len() {
                     continue;
                 }
                 let zn = z + k_sigma * z * z * noise;
-                let dc = self.dirs[i];
+                let dc = V3::new(self.ray_x[u], self.ray_y[v], 1.0);
                 points[n_out] = Point3::new(dc.x * zn, dc.y * zn, zn);
                 let m = world.meta(s);
                 if !colors.is_empty() {
-                    let dg = rot * dc;
-                    let pg = o + dg * z;
+                    // `dirs_g[i]` is `rot * dirs[i]`, and `pg` the hit point from it
+                    let dg = dgi;
                     let base = match m.material {
                         Material::Board(b) => world.board_color(b, &pg),
                         _ => m.color,
@@ -447,6 +470,59 @@ impl DepthCamera for SimDepthCamera {
             n_points: n,
             seq: self.seq,
         })
+    }
+}
+
+/// The floor (z = 0 plane) and the range limits for one row of the visibility pass.
+#[inline]
+fn finish_row(dirs: &[V3], depth: &mut [f32], slot: &mut [u32], oz: f32, zmin: f32, zmax: f32) {
+    for ((d, depth), slot) in dirs.iter().zip(depth.iter_mut()).zip(slot.iter_mut()) {
+        if d.z < 0.0 {
+            let t = -oz / d.z;
+            if t < *depth && t < zmax {
+                *depth = t;
+                *slot = FLOOR_SLOT;
+            }
+        }
+        if *slot == NONE_SLOT || *depth < zmin {
+            *depth = 0.0;
+        }
+    }
+}
+
+/// Sorts `keys` ascending (LSD radix sort, bytes whose value is the same in every key skipped;
+/// the keys are distinct, so the result equals `sort_unstable`). `tmp` is scratch (it does
+/// not allocate when its capacity is at least `keys.len()`).
+fn radix_sort(keys: &mut Vec<u64>, tmp: &mut Vec<u64>) {
+    let n = keys.len();
+    if n < 64 {
+        keys.sort_unstable();
+        return;
+    }
+    let mut hist = [[0u32; 256]; 8];
+    for &k in keys.iter() {
+        for (b, h) in hist.iter_mut().enumerate() {
+            h[(k >> (8 * b)) as usize & 0xff] += 1;
+        }
+    }
+    tmp.clear();
+    tmp.resize(n, 0);
+    for (b, h) in hist.iter().enumerate() {
+        if h.iter().any(|&c| c as usize == n) {
+            continue;
+        }
+        let mut pos = [0u32; 256];
+        let mut acc = 0u32;
+        for (p, &c) in pos.iter_mut().zip(h.iter()) {
+            *p = acc;
+            acc += c;
+        }
+        for &k in keys.iter() {
+            let d = (k >> (8 * b)) as usize & 0xff;
+            tmp[pos[d] as usize] = k;
+            pos[d] += 1;
+        }
+        std::mem::swap(keys, tmp);
     }
 }
 
@@ -538,6 +614,9 @@ const SPAN_MIN_RECT_PX: usize = 24;
 struct ConvexSpans {
     n: usize,
     a: [f64; 8],
+    /// `-1 / a` (0 where `a` = 0): the edge's crossing of row `y` is at `(b y + c) * ia`. The
+    /// product rounds differently from the quotient by ~1e-16 relative, far inside the margin.
+    ia: [f64; 8],
     b: [f64; 8],
     c: [f64; 8],
 }
@@ -565,6 +644,9 @@ impl ConvexSpans {
             if !(q.0.abs() < 1e6 && q.1.abs() < 1e6) {
                 return None;
             }
+        }
+        if n == 3 {
+            return Self::triangle(p[0], p[1], p[2]);
         }
         let pts = &mut p[..n];
         pts.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.total_cmp(&y.1)));
@@ -602,6 +684,7 @@ impl ConvexSpans {
         let mut sp = ConvexSpans {
             n: m,
             a: [0.0; 8],
+            ia: [0.0; 8],
             b: [0.0; 8],
             c: [0.0; 8],
         };
@@ -610,6 +693,33 @@ impl ConvexSpans {
             let (ex, ey) = (pb.0 - pa.0, pb.1 - pa.1);
             // E(x, y) = ex (y - ay) - ey (x - ax) >= 0 on the inner side
             sp.a[i] = -ey;
+            sp.ia[i] = if ey != 0.0 { 1.0 / ey } else { 0.0 };
+            sp.b[i] = ex;
+            sp.c[i] = ey * pa.0 - ex * pa.1 + SPAN_MARGIN_PX * (ex * ex + ey * ey).sqrt();
+        }
+        Some(sp)
+    }
+
+    /// The hull of three projected points (a triangle) without the sort and the monotone
+    /// chain: the same counter-clockwise edges (None when its area is below one pixel).
+    fn triangle(p0: (f64, f64), p1: (f64, f64), p2: (f64, f64)) -> Option<ConvexSpans> {
+        let cr = cross2(p0, p1, p2);
+        let tri = if cr > 0.0 { [p0, p1, p2] } else { [p0, p2, p1] };
+        if cr.is_nan() || cr.abs() * 0.5 < 1.0 {
+            return None;
+        }
+        let mut sp = ConvexSpans {
+            n: 3,
+            a: [0.0; 8],
+            ia: [0.0; 8],
+            b: [0.0; 8],
+            c: [0.0; 8],
+        };
+        for i in 0..3 {
+            let (pa, pb) = (tri[i], tri[(i + 1) % 3]);
+            let (ex, ey) = (pb.0 - pa.0, pb.1 - pa.1);
+            sp.a[i] = -ey;
+            sp.ia[i] = if ey != 0.0 { 1.0 / ey } else { 0.0 };
             sp.b[i] = ex;
             sp.c[i] = ey * pa.0 - ex * pa.1 + SPAN_MARGIN_PX * (ex * ex + ey * ey).sqrt();
         }
@@ -624,9 +734,9 @@ impl ConvexSpans {
             let bc = self.b[k] * y + self.c[k];
             let a = self.a[k];
             if a > 0.0 {
-                lo = lo.max(-bc / a);
+                lo = lo.max(bc * self.ia[k]);
             } else if a < 0.0 {
-                hi = hi.min(-bc / a);
+                hi = hi.min(bc * self.ia[k]);
             } else if bc < 0.0 {
                 return (1, 0);
             }
@@ -658,6 +768,7 @@ fn raster(
 ) {
     let (ua, ub, va, vb) = (ua as usize, ub as usize, va as usize, vb as usize);
     let w = fb.w;
+    let zmax = fb.zmax;
     let o = pj.o;
     // Generic row loop: `span(v)` gives the pixel range of row v, `hit(d)` the kernel.
     macro_rules! rows {
@@ -667,16 +778,17 @@ fn raster(
                 if lo > hi {
                     continue;
                 }
-                let row = v * w;
-                for i in row + lo..=row + hi {
-                    let best = fb.depth[i];
-                    if best <= zlo {
+                let (a, b) = (v * w + lo, v * w + hi + 1);
+                let depth = &mut fb.depth[a..b];
+                let slot = &mut fb.slot[a..b];
+                let dirs = &fb.dirs[a..b];
+                for ((best, sl), d) in depth.iter_mut().zip(slot.iter_mut()).zip(dirs) {
+                    if *best <= zlo {
                         continue;
                     }
-                    let d = &fb.dirs[i];
-                    if let Some(t) = $hit(d, best.min(fb.zmax)) {
-                        fb.depth[i] = t;
-                        fb.slot[i] = s;
+                    if let Some(t) = $hit(d, best.min(zmax)) {
+                        *best = t;
+                        *sl = s;
                     }
                 }
             }
@@ -781,8 +893,17 @@ fn raster(
             let k = SphereK::new(&o, &c, r);
             rows!(full, |d: &V3, t_max: f32| k.hit(d, t_max))
         }
-        Shape::Box { .. } => {
-            let hit = |d: &V3, t_max: f32| shape.hit(&o, d, T_MIN, t_max);
+        Shape::Box { min, max } => {
+            // `Shape::hit` / `slab` with the origin differences hoisted
+            let (mo, xo) = (min - o, max - o);
+            let hit = |d: &V3, t_max: f32| -> Option<f32> {
+                let inv = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+                let t1 = mo.component_mul(&inv);
+                let t2 = xo.component_mul(&inv);
+                let tn = t1.x.min(t2.x).max(t1.y.min(t2.y)).max(t1.z.min(t2.z));
+                let tf = t1.x.max(t2.x).min(t1.y.max(t2.y)).min(t1.z.max(t2.z));
+                (tn <= tf && tn > T_MIN && tn < t_max).then_some(tn)
+            };
             let spans = worth_spans
                 .then(|| {
                     let mut pts = [V3::zeros(); 8];

@@ -1,7 +1,8 @@
 //! Criterion benches of the geometric core on the issue-2 synthetic plant (1.5 m stem, petioles,
 //! 20 leaves, 1 mm noise; ICP source = an independent sample moved 2 deg / 1 cm):
 //! voxel 5 mm on 300k, ICP 300k and 50k (2 cm, 30 iterations, eps 1e-6 m), ECE 1 cm on 300k,
-//! k-d build 300k, 100k 1-NN queries on 300k. Run: `cargo bench -p planner --bench core`.
+//! k-d build 300k, 100k 1-NN queries on 300k (kiddo `KdIndex` and the exact `NnTree` that ICP
+//! uses). Run: `cargo bench -p planner --bench core`.
 
 #[path = "../tests/core_common/mod.rs"]
 mod core_common;
@@ -10,7 +11,7 @@ use core_common::{bench_plant, motion, moved};
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Isometry3;
 use planner::registration::{icp, IcpParams, IcpTarget};
-use planner::spatial::{euclidean_clusters, voxel_downsample, EceParams, KdIndex};
+use planner::spatial::{euclidean_clusters, voxel_downsample, EceParams, KdIndex, NnTree};
 use planner::Budget;
 use std::hint::black_box;
 
@@ -50,6 +51,19 @@ fn benches(c: &mut Criterion) {
             let mut s = 0.0f64;
             for q in &queries {
                 s += index.nearest(q).map_or(0.0, |x| x.1 as f64);
+            }
+            black_box(s)
+        })
+    });
+    g.bench_function("nntree_build_300k", |b| {
+        b.iter(|| black_box(NnTree::build(target.points())))
+    });
+    let nn = NnTree::build(target.points());
+    g.bench_function("nn1_100k_on_300k_1thread_nntree", |b| {
+        b.iter(|| {
+            let mut s = 0.0f64;
+            for q in &queries {
+                s += nn.nearest(q).map_or(0.0, |x| x.1 as f64);
             }
             black_box(s)
         })

@@ -401,3 +401,42 @@ fn prbonn_tomato_known_transform_is_recovered() {
     assert!(trans < 0.1, "translation error {trans} mm");
     assert!(out.result.fitness > 0.99);
 }
+
+#[test]
+fn partial_overlap_reuse_matches_plain_icp_for_any_thread_count() {
+    // Half of the target is missing and the correspondence distance is small: many source
+    // points have no partner (the cache's skip path) and others are near the cut.
+    let (source, target, _) = setup(8_000, 0.001, 7);
+    let half: Vec<Point3<f32>> = target
+        .points()
+        .iter()
+        .copied()
+        .filter(|p| p.z < 0.8)
+        .collect();
+    let tgt = IcpTarget::new(&half);
+    let run = |threads| {
+        let p = IcpParams {
+            max_corr_m: 0.006,
+            max_iters: 12,
+            eps_rmse_m: 0.0,
+            threads,
+        };
+        icp(
+            source.points(),
+            &tgt,
+            &Isometry3::identity(),
+            &p,
+            Budget::UNLIMITED,
+        )
+    };
+    let a = run(1);
+    assert_eq!(a, run(2));
+    assert_eq!(a, run(3));
+    assert!(a.result.fitness < 0.7, "fitness {}", a.result.fitness);
+    let slow = reference_icp(source.points(), &half, 0.006, a.result.iterations);
+    let (rot_deg, trans_m) = pose_error(&a.result.transform, &slow);
+    assert!(
+        rot_deg < 1e-6 && trans_m < 1e-8,
+        "{rot_deg} deg {trans_m} m"
+    );
+}

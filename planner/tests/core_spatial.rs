@@ -8,7 +8,7 @@ use planner::outcome::Status;
 use planner::spatial::ece::euclidean_clusters_brute_force;
 use planner::spatial::{
     euclidean_clusters, euclidean_clusters_budgeted, voxel_downsample_with_map, within_tolerance,
-    EceParams, KdIndex, KdTreeReference,
+    EceParams, KdIndex, KdTreeReference, NnTree,
 };
 use planner::{Budget, Channels, Cloud};
 use proptest::prelude::*;
@@ -340,5 +340,137 @@ proptest! {
         let c = Cloud::from_points(coords.iter().map(|&(x, y, z)| Point3::new(x as f32 * step, y as f32 * step, z as f32 * step)).collect());
         let p = EceParams::new(step * tol_steps as f32, min_size);
         prop_assert_eq!(euclidean_clusters(&c, &p), euclidean_clusters_brute_force(&c, &p));
+    }
+}
+
+/// Brute-force nearest neighbours under the documented order: (f32 `dx*dx + dy*dy + dz*dz`,
+/// input index), finite points only.
+fn brute_sorted(pts: &[Point3<f32>], q: &[f32; 3]) -> Vec<(f32, u32)> {
+    let mut v: Vec<(f32, u32)> = pts
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+        .map(|(i, p)| {
+            let dx = p.x - q[0];
+            let dy = p.y - q[1];
+            let dz = p.z - q[2];
+            (dx * dx + dy * dy + dz * dz, i as u32)
+        })
+        .collect();
+    v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    v
+}
+
+fn check_nn_tree(pts: &[Point3<f32>], queries: &[[f32; 3]]) {
+    let t = NnTree::build(pts);
+    for q in queries {
+        let want = brute_sorted(pts, q);
+        let got = t.nearest_sq(q).unwrap();
+        assert_eq!(got, (want[0].1, want[0].0), "1-NN of {q:?}");
+        // Hints never change the answer.
+        for hint in [0u32, 7, 3 * 4 * 5 + 1, u32::MAX] {
+            if let Some(c) = t.nearest_slot(q, f32::INFINITY, hint) {
+                assert_eq!((t.id(c.slot), c.d2), (want[0].1, want[0].0));
+            }
+        }
+        // k nearest, unbounded and bounded (inclusive), missing entries carry the bound.
+        let k4 = t.nearest_k_slots::<4>(q, f32::INFINITY);
+        for (j, c) in k4.iter().enumerate() {
+            match want.get(j) {
+                Some(&(d2, id)) => {
+                    assert_eq!((c.d2, t.id(c.slot)), (d2, id), "{j}-th of {q:?}");
+                    assert_eq!(t.point(c.slot), {
+                        let p = pts[id as usize];
+                        [p.x, p.y, p.z]
+                    });
+                }
+                None => assert_eq!(c.slot, planner::spatial::nn::NONE),
+            }
+        }
+        if want.len() > 2 {
+            let bound = want[2].0;
+            let kb = t.nearest_k_slots::<8>(q, bound);
+            let inside: Vec<_> = want.iter().filter(|w| w.0 <= bound).take(8).collect();
+            for (j, c) in kb.iter().enumerate() {
+                match inside.get(j) {
+                    Some(&&(d2, id)) => assert_eq!((c.d2, t.id(c.slot)), (d2, id)),
+                    None => assert_eq!((c.slot, c.d2), (planner::spatial::nn::NONE, bound)),
+                }
+            }
+            // A bound that is the exact k-th distance (as ICP derives it) gives the same set.
+            let k3 = t.nearest_k_slots::<3>(q, want[2].0);
+            assert_eq!(k3.map(|c| t.id(c.slot)), [want[0].1, want[1].1, want[2].1]);
+        }
+    }
+}
+
+#[test]
+fn nn_tree_matches_brute_force_with_ties() {
+    // Random clouds of sizes around the leaf boundaries, queries inside and outside.
+    for (seed, n) in [
+        (1u64, 1usize),
+        (2, 3),
+        (3, 16),
+        (4, 17),
+        (5, 100),
+        (6, 1000),
+        (7, 5000),
+    ] {
+        let c = random_cloud(n, 0.5, seed);
+        let q = random_cloud(60, 0.8, seed + 100);
+        let mut queries: Vec<[f32; 3]> = q.points().iter().map(|p| [p.x, p.y, p.z]).collect();
+        queries.extend(c.points().iter().take(20).map(|p| [p.x, p.y, p.z]));
+        check_nn_tree(c.points(), &queries);
+    }
+    // Lattice: many exactly equidistant points (lowest index must win), duplicates, NaN.
+    let mut lat = lattice_with_ties(3, 0.25).points().to_vec();
+    lat.extend_from_slice(&lat.clone()[..40]);
+    let queries: Vec<[f32; 3]> = (0..200)
+        .map(|i| {
+            let f = |k: i32| (k as f32) * 0.125;
+            [f(i % 13 - 6), f((i / 13) % 13 - 6), f(i % 5 - 2)]
+        })
+        .collect();
+    check_nn_tree(&lat, &queries);
+    // Empty and all-non-finite inputs.
+    assert!(NnTree::build(&[]).nearest_sq(&[0.0; 3]).is_none());
+    let bad = NnTree::build(&[Point3::new(f32::NAN, 0.0, 0.0)]);
+    assert!(bad.is_empty() && bad.nearest(&Point3::origin()).is_none());
+}
+
+#[test]
+fn nn_tree_agrees_with_kiddo_on_the_benchmark_plant() {
+    let c = core_common::bench_plant(20_000, 0.001, 3);
+    let moved = core_common::moved(&c, &core_common::motion(2.0, 0.01));
+    let t = NnTree::build(c.points());
+    let k = KdIndex::build(c.points());
+    let mut batch = Vec::new();
+    t.nearest_batch(moved.points(), &mut batch);
+    for (q, b) in moved.points().iter().zip(&batch) {
+        let (i, d) = t.nearest(q).unwrap();
+        let (_, dk) = k.nearest(q).unwrap();
+        assert_eq!(d, dk);
+        assert_eq!(b.map(|x| x.0 as usize), Some(i));
+    }
+}
+
+#[test]
+fn voxel_fallback_path_for_huge_extents_matches_reference() {
+    // More than 2^20 voxels from the first point: the general (i64 key) path.
+    let mut c = random_cloud(3_000, 0.2, 21);
+    for p in [
+        Point3::new(9_000.0, 0.0, 0.0),
+        Point3::new(-9_000.0, 1.0, 0.0),
+        Point3::new(0.0, 0.0, -7_000.0),
+    ] {
+        c.push(p).unwrap();
+    }
+    for leaf in [0.005f32, 0.05] {
+        let (d, _) = voxel_downsample_with_map(&c, leaf);
+        let r = voxel_reference(&c, leaf);
+        assert_eq!(d.len(), r.len());
+        for (k, (p, _)) in r.iter().enumerate() {
+            assert_eq!(d.points()[k], *p);
+        }
     }
 }

@@ -1,7 +1,8 @@
 //! `phenotool bench icp|voxel|ece|knn`: times one planner-core operation (issue 2 §3) and prints
 //! one JSON line with `median_ms`, `min_ms`, `threads` and the result. File reading (or the
 //! synthetic generation) is excluded from the timing; ICP timing includes the target's tree
-//! build, k-NN reports build and query times separately.
+//! build, k-NN reports build and query times separately (1-NN: the exact `NnTree`, with the
+//! kiddo-based `KdIndex` timed in the same run for comparison).
 //!
 //! Inputs are PLY, PCD or XYZ files (non-finite points dropped), or `--synthetic N`: the issue's
 //! plant-like cloud (1.5 m stem, petioles, 20 leaves, `--noise-m`, default 1 mm) made with
@@ -10,7 +11,7 @@
 use anyhow::{bail, Context};
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use planner::registration::{icp as run_icp, IcpParams, IcpTarget};
-use planner::spatial::{euclidean_clusters_budgeted, voxel_downsample, EceParams, KdIndex};
+use planner::spatial::{euclidean_clusters_budgeted, voxel_downsample, EceParams, KdIndex, NnTree};
 use planner::synth::{SynthPlant, SynthPlantParams};
 use planner::{Budget, Cloud};
 use serde_json::json;
@@ -270,9 +271,12 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
         }
     };
     let n_threads = threads(a.threads);
-    let (build_median, build_min, index) = time(a.repeat, || KdIndex::build(cloud.points()));
+    // The product's exact 1-NN tree (`NnTree`, used by ICP) and, for comparison in the same
+    // run, the kiddo-based `KdIndex` (radius search, k-NN).
+    let (build_median, build_min, nn) = time(a.repeat, || NnTree::build(cloud.points()));
+    let (kd_build_median, kd_build_min, index) = time(a.repeat, || KdIndex::build(cloud.points()));
     let chunk = 4096;
-    let (median, min, sum) = time(a.repeat, || {
+    let run = |use_nn: bool| {
         let chunks: Vec<&[Point3<f32>]> = queries.chunks(chunk).collect();
         let mut partial = vec![0.0f64; chunks.len()];
         std::thread::scope(|s| {
@@ -282,14 +286,19 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
                 slots[k % n_threads].push((p, c));
             }
             for job in slots {
-                let index = &index;
+                let (index, nn) = (&index, &nn);
                 s.spawn(move || {
                     let mut out = Vec::with_capacity(a.k);
                     for (p, c) in job {
                         let mut acc = 0.0f64;
                         for q in c {
                             if a.k == 1 {
-                                acc += index.nearest(q).map_or(0.0, |x| x.1 as f64);
+                                let d = if use_nn {
+                                    nn.nearest(q)
+                                } else {
+                                    index.nearest(q)
+                                };
+                                acc += d.map_or(0.0, |x| x.1 as f64);
                             } else {
                                 out.clear();
                                 index.knn(q, a.k, &mut out);
@@ -302,14 +311,19 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
             }
         });
         partial.iter().sum::<f64>()
-    });
+    };
+    let (median, min, sum) = time(a.repeat, || run(a.k == 1));
+    let (kd_median, kd_min, kd_sum) = time(a.repeat, || run(false));
     println!(
         "{}",
         json!({
             "op": "knn", "input": input, "points": cloud.len(), "queries": queries.len(), "k": a.k,
+            "index": if a.k == 1 { "NnTree" } else { "KdIndex(kiddo)" },
             "build_median_ms": build_median, "build_min_ms": build_min,
             "median_ms": median, "min_ms": min, "repeat": a.repeat, "threads": n_threads,
             "sum_dist": sum,
+            "kiddo_build_median_ms": kd_build_median, "kiddo_build_min_ms": kd_build_min,
+            "kiddo_median_ms": kd_median, "kiddo_min_ms": kd_min, "kiddo_sum_dist": kd_sum,
         })
     );
     Ok(())

@@ -4,23 +4,31 @@
 //! `eps_rmse_m` or after `max_iters` updates.
 //!
 //! Speed without changing the answer:
-//! * the target's k-d tree is built once ([`IcpTarget`]) and reused across calls;
+//! * the target's exact nearest-neighbour tree ([`NnTree`]) is built once ([`IcpTarget`]) and
+//!   reused across calls; source points are visited in Morton (Z-curve) order for locality;
 //! * searches are `f32`, all sums `f64` (centred on the target centroid);
 //! * **exact correspondence reuse**: each source point caches the query position `q0` of its last
-//!   tree search and the distances `d1 <= d2` of its two nearest target points. When the point
-//!   has since moved by `delta = |q - q0|`, the cached nearest point is still the nearest if
-//!   `d1 + 2 delta < d2` (triangle inequality), and no target point lies within `max_corr_m` if
-//!   `d1 - delta >= max_corr_m`; only the other points are searched again (a small rounding margin
-//!   makes both tests conservative). Near convergence almost no point needs a search.
-//! * work is split into fixed chunks of [`CHUNK`] source points whose partial sums are added in
-//!   chunk order, so the result is bit-identical for any thread count.
+//!   tree search, its [`CACHED_NN`] nearest target points and `lb`, the distance of the last of
+//!   them (a lower bound for every other target point; the search radius `2 max_corr_m` when
+//!   fewer were found). When the point has since moved by `delta = |q - q0|`, the best cached
+//!   point at `q` (distance `b`, ties by index) is the exact nearest neighbour if
+//!   `b + delta < lb` (triangle inequality), and no target point lies within `max_corr_m` if
+//!   `lb - delta >= max_corr_m` and `b >= max_corr_m`; otherwise the point is searched again,
+//!   the search bounded by the farthest cached point (or the previous point's result), which
+//!   bounds its K-th neighbour. A small rounding margin makes the tests conservative, so the
+//!   correspondences are those of a full search every iteration.
+//! * work is split into fixed chunks of [`CHUNK`] source points, claimed dynamically by the
+//!   workers; chunk partial sums are added in chunk order, so the result is bit-identical for
+//!   any thread count.
 //!
 //! Work quanta: one per source point per correspondence pass (the final evaluation included).
 
 use crate::outcome::{Budget, FailReason, Outcome, Status};
 use crate::rigid::kabsch_from_moments;
-use crate::spatial::KdIndex;
+use crate::spatial::nn::{NnTree, NONE};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 /// Source points per work chunk (fixed: determinism does not depend on the thread count).
 pub const CHUNK: usize = 4096;
@@ -67,10 +75,9 @@ pub struct IcpResult {
     pub searches: u64,
 }
 
-/// An ICP target: its points and k-d tree, built once and reused for many sources.
+/// An ICP target: its exact nearest-neighbour tree, built once and reused for many sources.
 pub struct IcpTarget {
-    points: Vec<[f32; 3]>,
-    tree: KdIndex,
+    tree: NnTree,
     centre: Vector3<f64>,
     /// Conservative absolute rounding margin of f32 distances at this cloud's coordinates.
     margin: f32,
@@ -79,7 +86,7 @@ pub struct IcpTarget {
 impl std::fmt::Debug for IcpTarget {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("IcpTarget")
-            .field("points", &self.points.len())
+            .field("points", &self.tree.len())
             .finish()
     }
 }
@@ -87,57 +94,58 @@ impl std::fmt::Debug for IcpTarget {
 impl IcpTarget {
     /// Builds the target (non-finite points are left out).
     pub fn new(points: &[Point3<f32>]) -> Self {
-        let finite: Vec<Point3<f32>> = points
-            .iter()
-            .filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
-            .copied()
-            .collect();
         let mut sum = Vector3::zeros();
         let mut max_abs = 0.0f32;
-        for p in &finite {
-            sum += Vector3::new(p.x as f64, p.y as f64, p.z as f64);
-            max_abs = max_abs.max(p.x.abs()).max(p.y.abs()).max(p.z.abs());
+        let mut n = 0usize;
+        for p in points {
+            if p.x.is_finite() && p.y.is_finite() && p.z.is_finite() {
+                sum += Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+                max_abs = max_abs.max(p.x.abs()).max(p.y.abs()).max(p.z.abs());
+                n += 1;
+            }
         }
-        let centre = if finite.is_empty() {
+        let centre = if n == 0 {
             Vector3::zeros()
         } else {
-            sum / finite.len() as f64
+            sum / n as f64
         };
         IcpTarget {
-            tree: KdIndex::build(&finite),
-            points: finite.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            tree: NnTree::build(points),
             centre,
             margin: 16.0 * f32::EPSILON * (1.0 + max_abs),
         }
     }
 
     pub fn len(&self) -> usize {
-        self.points.len()
+        self.tree.len()
     }
     pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
+        self.tree.is_empty()
     }
-    pub fn index(&self) -> &KdIndex {
+    /// The target's nearest-neighbour tree (indices refer to the points given to [`Self::new`]).
+    pub fn index(&self) -> &NnTree {
         &self.tree
     }
 }
 
-/// Per-source-point cache of the last tree search.
+/// Target points remembered per source point (see the module doc).
+pub const CACHED_NN: usize = 4;
+
+/// Per-source-point cache of the last tree search at query `q0`: the slots of the
+/// [`CACHED_NN`] nearest target points (`NONE` where fewer lie within the search radius) and
+/// `lb`, a lower bound of the distance from `q0` to every other target point (the distance of
+/// the last of them, or the search radius). `lb < 0`: no search yet.
 #[derive(Clone, Copy, Debug)]
 struct Cached {
     q0: [f32; 3],
-    nn: u32,
-    d1: f32,
-    d2: f32,
-    valid: bool,
+    slots: [u32; CACHED_NN],
+    lb: f32,
 }
 
 const EMPTY: Cached = Cached {
     q0: [0.0; 3],
-    nn: 0,
-    d1: 0.0,
-    d2: 0.0,
-    valid: false,
+    slots: [NONE; CACHED_NN],
+    lb: -1.0,
 };
 
 /// Partial sums of one pass over a chunk (coordinates centred on the target centroid).
@@ -189,7 +197,7 @@ fn dist_f32(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 
 /// One correspondence pass over a chunk at transform `(r, t)` (world frame).
 fn pass_chunk(
-    src: &[Point3<f32>],
+    src: &[[f32; 3]],
     cache: &mut [Cached],
     target: &IcpTarget,
     r: &Matrix3<f64>,
@@ -198,39 +206,73 @@ fn pass_chunk(
 ) -> Moments {
     let mut m = Moments::zero();
     let max_corr_f = max_corr as f32;
+    // Search radius: twice the correspondence distance, so that a point with no target point
+    // nearby keeps a useful lower bound (`d1 = radius`) for the skip test below.
+    let radius = 2.0 * max_corr_f;
+    let bound2 = radius * radius;
     let margin = target.margin;
     let c = target.centre;
+    let tree = &target.tree;
+    // Slots found by the previous search in this chunk: K distinct points near the next query
+    // (the source is in spatial order), so their farthest distance bounds its K-th neighbour.
+    let mut prev = [NONE; CACHED_NN];
     for (s, e) in src.iter().zip(cache.iter_mut()) {
-        if !(s.x.is_finite() && s.y.is_finite() && s.z.is_finite()) {
-            continue;
-        }
-        let q = r * Vector3::new(s.x as f64, s.y as f64, s.z as f64) + t;
+        let q = r * Vector3::new(s[0] as f64, s[1] as f64, s[2] as f64) + t;
         let qf = [q.x as f32, q.y as f32, q.z as f32];
-        let mut reuse = false;
-        if e.valid {
+        let mut nn = NONE;
+        let mut bound = bound2;
+        if e.lb >= 0.0 {
             let delta = dist_f32(&qf, &e.q0);
-            if e.d1 - delta - margin >= max_corr_f {
-                continue; // provably no target point within max_corr
+            // Best remembered point at q (ties by input index) and the farthest of them.
+            let mut bd = f32::INFINITY;
+            let mut worst = 0.0f32;
+            let mut all = true;
+            for &c in &e.slots {
+                if c == NONE {
+                    all = false;
+                    continue;
+                }
+                let d = tree.dist2(c, &qf);
+                if d < bd || (d == bd && (nn == NONE || tree.id(c) < tree.id(nn))) {
+                    bd = d;
+                    nn = c;
+                }
+                worst = worst.max(d);
             }
-            reuse = e.d1 + 2.0 * delta + margin < e.d2;
+            let bdist = bd.sqrt();
+            if nn != NONE && bdist + delta + margin < e.lb {
+                // Every other target point is farther than lb - delta > bdist: exact reuse.
+            } else if e.lb - delta - margin >= max_corr_f
+                && (nn == NONE || bdist - margin >= max_corr_f)
+            {
+                continue; // provably no target point within max_corr
+            } else {
+                if all {
+                    bound = bound.min(worst);
+                }
+                nn = NONE;
+            }
         }
-        if !reuse {
-            let Some([a, b]) = target.tree.nearest_two_sq(&qf) else {
-                continue;
-            };
+        if nn == NONE {
+            if bound == bound2 && prev[0] != NONE && prev[CACHED_NN - 1] != NONE {
+                let w = prev.iter().fold(0.0f32, |w, &c| w.max(tree.dist2(c, &qf)));
+                bound = bound.min(w);
+            }
+            let res = tree.nearest_k_slots::<CACHED_NN>(&qf, bound);
+            prev = res.map(|c| c.slot);
             m.searches += 1;
             *e = Cached {
                 q0: qf,
-                nn: a.0,
-                d1: a.1.sqrt(),
-                d2: b.1.sqrt(),
-                valid: true,
+                slots: res.map(|c| c.slot),
+                // A missing entry carries the search bound: still a valid lower bound.
+                lb: res[CACHED_NN - 1].d2.sqrt(),
             };
-            if e.d1 - margin >= max_corr_f {
+            nn = res[0].slot;
+            if nn == NONE || res[0].d2.sqrt() - margin >= max_corr_f {
                 continue;
             }
         }
-        let tp = target.points[e.nn as usize];
+        let tp = tree.point(nn);
         let tv = Vector3::new(tp[0] as f64, tp[1] as f64, tp[2] as f64);
         let d2 = (q - tv).norm_squared();
         if d2 < max_corr * max_corr {
@@ -254,12 +296,18 @@ fn threads_for(requested: usize) -> usize {
     }
 }
 
-/// One chunk's work: its output slot, source points and cache entries.
-type Job<'a> = (&'a mut Moments, &'a [Point3<f32>], &'a mut [Cached]);
+/// One chunk's work: its source points, cache entries and output.
+struct Job<'a> {
+    src: &'a [[f32; 3]],
+    cache: &'a mut [Cached],
+    out: Moments,
+}
 
-/// One pass over all source points; chunk partial sums reduced in chunk order.
+/// One pass over all source points. Workers claim chunks dynamically (good under load); the
+/// chunk partial sums are reduced in chunk order, so the result does not depend on the thread
+/// count or on which worker ran which chunk.
 fn pass(
-    src: &[Point3<f32>],
+    src: &[[f32; 3]],
     cache: &mut [Cached],
     target: &IcpTarget,
     tf: &Isometry3<f64>,
@@ -269,42 +317,87 @@ fn pass(
     let r = *tf.rotation.to_rotation_matrix().matrix();
     let t = tf.translation.vector;
     let n_chunks = src.len().div_ceil(CHUNK);
-    let mut partial = vec![Moments::zero(); n_chunks];
     let threads = threads.min(n_chunks).max(1);
-    if threads == 1 {
-        for ((p, s), c) in partial
-            .iter_mut()
-            .zip(src.chunks(CHUNK))
-            .zip(cache.chunks_mut(CHUNK))
-        {
-            *p = pass_chunk(s, c, target, &r, &t, max_corr);
-        }
-    } else {
-        // Static interleaved assignment of chunks to workers; each writes its own slots.
-        let mut jobs: Vec<Vec<Job<'_>>> = (0..threads).map(|_| Vec::new()).collect();
-        for (k, ((p, s), c)) in partial
-            .iter_mut()
-            .zip(src.chunks(CHUNK))
-            .zip(cache.chunks_mut(CHUNK))
-            .enumerate()
-        {
-            jobs[k % threads].push((p, s, c));
-        }
-        std::thread::scope(|scope| {
-            for job in jobs {
-                scope.spawn(move || {
-                    for (p, s, c) in job {
-                        *p = pass_chunk(s, c, target, &r, &t, max_corr);
-                    }
-                });
-            }
-        });
-    }
     let mut total = Moments::zero();
-    for p in &partial {
-        total.add(p);
+    if threads == 1 {
+        for (s, c) in src.chunks(CHUNK).zip(cache.chunks_mut(CHUNK)) {
+            total.add(&pass_chunk(s, c, target, &r, &t, max_corr));
+        }
+        return total;
+    }
+    let jobs: Vec<Mutex<Job<'_>>> = src
+        .chunks(CHUNK)
+        .zip(cache.chunks_mut(CHUNK))
+        .map(|(src, cache)| {
+            Mutex::new(Job {
+                src,
+                cache,
+                out: Moments::zero(),
+            })
+        })
+        .collect();
+    let next = AtomicUsize::new(0);
+    let work = || loop {
+        let k = next.fetch_add(1, Ordering::Relaxed);
+        let Some(job) = jobs.get(k) else {
+            break;
+        };
+        let mut j = job.lock().unwrap_or_else(|e| e.into_inner());
+        j.out = pass_chunk(j.src, j.cache, target, &r, &t, max_corr);
+    };
+    std::thread::scope(|scope| {
+        for _ in 1..threads {
+            scope.spawn(work);
+        }
+        work();
+    });
+    for job in jobs {
+        total.add(&job.into_inner().unwrap_or_else(|e| e.into_inner()).out);
     }
     total
+}
+
+/// The finite source points in a locality-preserving (Morton / Z-curve) order, so that
+/// consecutive searches touch the same part of the tree. Deterministic.
+fn spatial_order(source: &[Point3<f32>]) -> Vec<[f32; 3]> {
+    let finite: Vec<[f32; 3]> = source
+        .iter()
+        .filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+        .map(|p| [p.x, p.y, p.z])
+        .collect();
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in &finite {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
+    if !(ext > 0.0 && ext.is_finite()) {
+        return finite;
+    }
+    let scale = 1023.0 / ext;
+    let spread = |v: f32| -> u32 {
+        // 10 bits -> every third bit of 30.
+        let mut x = (v.clamp(0.0, 1023.0)) as u32;
+        x = (x | (x << 16)) & 0x0300_00FF;
+        x = (x | (x << 8)) & 0x0300_F00F;
+        x = (x | (x << 4)) & 0x030C_30C3;
+        (x | (x << 2)) & 0x0924_9249
+    };
+    let mut keyed: Vec<(u32, u32)> = finite
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let k = (spread((p[0] - lo[0]) * scale) << 2)
+                | (spread((p[1] - lo[1]) * scale) << 1)
+                | spread((p[2] - lo[2]) * scale);
+            (k, i as u32)
+        })
+        .collect();
+    keyed.sort_unstable();
+    keyed.iter().map(|&(_, i)| finite[i as usize]).collect()
 }
 
 /// Kabsch step from moments (centred frame) mapped back to the world frame.
@@ -351,7 +444,8 @@ pub fn icp(
         return fail(res, FailReason::EmptyInput, 0);
     }
     let threads = threads_for(params.threads);
-    let mut cache = vec![EMPTY; n_src];
+    let src = spatial_order(source);
+    let mut cache = vec![EMPTY; src.len()];
     let mut prev_rmse: Option<f64> = None;
     let mut t = *init;
     loop {
@@ -362,7 +456,7 @@ pub fn icp(
                 quanta_used: meter.used(),
             };
         }
-        let m = pass(source, &mut cache, target, &t, params.max_corr_m, threads);
+        let m = pass(&src, &mut cache, target, &t, params.max_corr_m, threads);
         res.searches += m.searches;
         res.transform = t;
         res.rmse_m = m.rmse();

@@ -8,6 +8,18 @@ use std::hash::{BuildHasherDefault, Hasher};
 pub const AXIS_BITS: u32 = 21;
 const AXIS_MASK: u64 = (1 << AXIS_BITS) - 1;
 
+/// `x.floor() as i64`, bit for bit (saturating; NaN -> 0), without the `floor` library call
+/// that baseline x86-64 (no SSE4.1) would make for every coordinate.
+#[inline(always)]
+pub fn floor_i64(x: f64) -> i64 {
+    let t = x as i64; // truncates towards zero (saturating)
+    if (t as f64) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
 /// Integer voxel coordinates of finite points and their packing into `u64` keys whose order is
 /// the lexicographic order of `(x, y, z)` cell indices.
 #[derive(Clone, Debug)]
@@ -21,9 +33,9 @@ impl PackedGrid {
     #[inline]
     pub fn cell(p: &Point3<f32>, cell_m: f64) -> [i64; 3] {
         [
-            (p.x as f64 / cell_m).floor() as i64,
-            (p.y as f64 / cell_m).floor() as i64,
-            (p.z as f64 / cell_m).floor() as i64,
+            floor_i64(p.x as f64 / cell_m),
+            floor_i64(p.y as f64 / cell_m),
+            floor_i64(p.z as f64 / cell_m),
         ]
     }
 
@@ -108,3 +120,46 @@ impl Hasher for KeyHasher {
 
 /// `HashMap` state for [`KeyHasher`].
 pub type KeyHash = BuildHasherDefault<KeyHasher>;
+
+#[cfg(test)]
+mod tests {
+    use super::floor_i64;
+
+    #[test]
+    fn floor_matches_std() {
+        let specials = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.5,
+            2.999_999_999,
+            -2.000_000_001,
+            9.007_199_254_740_993e15,
+            -9.007_199_254_740_993e15,
+            9.3e18,
+            -9.3e18,
+            -9.223_372_036_854_776e18, // -2^63
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        for x in specials {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..100_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let x = f64::from_bits(s);
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+            let y = (s as i64 as f64) * 1e-12;
+            assert_eq!(floor_i64(y), y.floor() as i64, "{y}");
+        }
+    }
+}

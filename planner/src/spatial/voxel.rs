@@ -7,7 +7,7 @@
 //! sort of the occupied voxels only. Clouds spanning more than 2^21 voxels per axis take a
 //! general path with `(i64, i64, i64)` keys (same output).
 
-use super::grid::{KeyHash, PackedGrid};
+use super::grid::{KeyHash, PackedGrid, AXIS_BITS};
 use crate::cloud::{Channels, Cloud};
 use nalgebra::Point3;
 use std::collections::HashMap;
@@ -38,19 +38,38 @@ pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>
     assert!(leaf_m > 0.0, "voxel leaf must be positive");
     let leaf = leaf_m as f64;
     let pts = cloud.points();
-    match PackedGrid::fit(pts, leaf) {
-        Some(g) => downsample_by(cloud, |p| g.key(p)),
-        None => downsample_by(cloud, |p| {
+    // Fast path in one pass: keys packed relative to the first finite point's cell (biased by
+    // 2^20 per axis). Same order as absolute cells, so the same output; a cloud spanning more
+    // than +-2^20 voxels from that point falls back to the general path.
+    let first = pts
+        .iter()
+        .find(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
+    if let Some(f) = first {
+        let r = PackedGrid::cell(f, leaf);
+        const BIAS: i64 = 1 << (AXIS_BITS - 1);
+        let fast = downsample_by(cloud, |p| {
             let c = PackedGrid::cell(p, leaf);
-            (c[0], c[1], c[2])
-        }),
+            let x = c[0].wrapping_sub(r[0]).wrapping_add(BIAS) as u64;
+            let y = c[1].wrapping_sub(r[1]).wrapping_add(BIAS) as u64;
+            let z = c[2].wrapping_sub(r[2]).wrapping_add(BIAS) as u64;
+            ((x | y | z) >> AXIS_BITS == 0).then_some((x << (2 * AXIS_BITS)) | (y << AXIS_BITS) | z)
+        });
+        if let Some(out) = fast {
+            return out;
+        }
     }
+    downsample_by(cloud, |p| {
+        let c = PackedGrid::cell(p, leaf);
+        Some((c[0], c[1], c[2]))
+    })
+    .expect("general keys never fail")
 }
 
-fn downsample_by<K, F>(cloud: &Cloud, key: F) -> (Cloud, Vec<u32>)
+/// Downsampling with keys from `key`; `None` as soon as `key` fails for a point.
+fn downsample_by<K, F>(cloud: &Cloud, key: F) -> Option<(Cloud, Vec<u32>)>
 where
     K: Copy + Ord + std::hash::Hash + Eq,
-    F: Fn(&Point3<f32>) -> K,
+    F: Fn(&Point3<f32>) -> Option<K>,
 {
     let pts = cloud.points();
     let cols = cloud.colors();
@@ -63,7 +82,7 @@ where
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
             continue;
         }
-        let k = key(p);
+        let k = key(p)?;
         let slot = *slot_by_key.entry(k).or_insert_with(|| {
             accs.push(Acc {
                 sum: [0.0; 3],
@@ -115,7 +134,7 @@ where
             *m = rank[*m as usize];
         }
     }
-    (out, slot_of)
+    Some((out, slot_of))
 }
 
 /// Downsamples `cloud` to voxel centroids of size `leaf_m` (see [`voxel_downsample_with_map`]).

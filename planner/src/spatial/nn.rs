@@ -1,0 +1,495 @@
+//! Exact nearest-neighbour tree for the ICP hot loop and 1-NN queries (ALGORITHMS.md §3.3).
+//!
+//! A k-d tree specialised for nearest-neighbour search (radius search stays on
+//! [`super::KdIndex`]):
+//! * **implicit, perfectly balanced layout**: `depth` levels of internal nodes in breadth-first
+//!   order (children of node `i` at `2i`, `2i + 1`, the root at 1), no pointers. A node splits
+//!   its points at the count midpoint, so all `2^depth` leaves hold `floor` or `ceil` of
+//!   `n / 2^depth` points;
+//! * split axis = widest extent of the node's points, split value = the midpoint's coordinate
+//!   (points on the left are `<=`, on the right `>=` the split);
+//! * each leaf is one block of `cap` x, then `cap` y, then `cap` z coordinates (`cap` = largest
+//!   leaf size rounded up to 4, padding = NaN), its points sorted by input index, so a leaf scan
+//!   is a short fixed-length loop the compiler vectorises;
+//! * search: iterative depth-first descent with an explicit stack and the exact per-axis cell
+//!   offset bound (Arya & Mount's incremental distance); optional hints (e.g. the previous
+//!   answer) and a search radius tighten the bound from the start;
+//! * the build runs its two top subtrees on two threads (the tree does not depend on that).
+//!
+//! **Exactness and ties.** Distances are the `f32` squared distance `dx*dx + dy*dy + dz*dz`
+//! (in that order, as in [`super::ece::within_tolerance`]). The cell bound is the same `f32`
+//! expression evaluated on the per-axis distances to the cell's splitting planes, a true lower
+//! bound of every point's `f32` distance (rounding is monotonic); a cell is skipped only when
+//! that bound *exceeds* the current best. The result is therefore the brute-force answer under
+//! the total order *(squared distance, input index)*: among exactly equidistant points the lowest
+//! input index wins, whatever the tree shape, hints or thread count. Non-finite points are left
+//! out of the tree (their indices are never returned).
+
+use nalgebra::Point3;
+
+/// Target points per leaf (leaves hold between `LEAF / 2` and `LEAF` points).
+pub const LEAF: usize = 16;
+
+/// "No point" marker slot / index.
+pub const NONE: u32 = u32::MAX;
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Node {
+    split: f32,
+    axis: u32,
+}
+
+/// A candidate: `f32` squared distance and slot (see [`NnTree::id`], [`NnTree::point`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Cand {
+    pub d2: f32,
+    pub slot: u32,
+}
+
+/// Exact nearest-neighbour index over a fixed point set (see the module doc).
+pub struct NnTree {
+    /// Breadth-first internal nodes, `nodes[1]` is the root (`nodes[0]` unused).
+    nodes: Vec<Node>,
+    depth: u32,
+    /// Slots per leaf (multiple of 4).
+    cap: usize,
+    /// Leaf blocks `[x; cap][y; cap][z; cap]`, NaN-padded.
+    coords: Vec<f32>,
+    /// Input index per slot (`NONE` for padding).
+    ids: Vec<u32>,
+    len: usize,
+}
+
+impl std::fmt::Debug for NnTree {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NnTree")
+            .field("len", &self.len)
+            .field("depth", &self.depth)
+            .field("cap", &self.cap)
+            .finish()
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Item {
+    p: [f32; 3],
+    id: u32,
+}
+
+/// Partitions `items` for the subtree of breadth-first node `i` with `d` levels below it;
+/// `nodes` receives the split of node `i` and of its descendants (written through `out`).
+fn build_rec(items: &mut [Item], d: u32, i: usize, par: u32, out: &mut Vec<(usize, Node)>) {
+    if d == 0 {
+        return;
+    }
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for it in items.iter() {
+        for a in 0..3 {
+            lo[a] = lo[a].min(it.p[a]);
+            hi[a] = hi[a].max(it.p[a]);
+        }
+    }
+    let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] {
+        0
+    } else if ext[1] >= ext[2] {
+        1
+    } else {
+        2
+    };
+    let mid = items.len() / 2;
+    if !items.is_empty() {
+        items.select_nth_unstable_by(mid, |a, b| a.p[axis].total_cmp(&b.p[axis]));
+    }
+    let split = items.get(mid).map_or(0.0, |it| it.p[axis]);
+    out.push((
+        i,
+        Node {
+            split,
+            axis: axis as u32,
+        },
+    ));
+    let big = items.len() >= 32_768;
+    let (il, ir) = items.split_at_mut(mid);
+    if par > 0 && big {
+        let mut right = Vec::new();
+        std::thread::scope(|s| {
+            s.spawn(|| build_rec(ir, d - 1, 2 * i + 1, par - 1, &mut right));
+            build_rec(il, d - 1, 2 * i, par - 1, out);
+        });
+        out.extend(right);
+    } else {
+        build_rec(il, d - 1, 2 * i, 0, out);
+        build_rec(ir, d - 1, 2 * i + 1, 0, out);
+    }
+}
+
+/// Point ranges of the `2^d` leaves under a node holding `n` points starting at `lo`.
+fn leaf_ranges(lo: usize, n: usize, d: u32, out: &mut Vec<(usize, usize)>) {
+    if d == 0 {
+        out.push((lo, lo + n));
+        return;
+    }
+    let mid = n / 2;
+    leaf_ranges(lo, mid, d - 1, out);
+    leaf_ranges(lo + mid, n - mid, d - 1, out);
+}
+
+#[inline(always)]
+fn d2_of(x: f32, y: f32, z: f32, q: &[f32; 3]) -> f32 {
+    let dx = x - q[0];
+    let dy = y - q[1];
+    let dz = z - q[2];
+    dx * dx + dy * dy + dz * dz
+}
+
+/// Lower bound of the `f32` squared distance to any point of a cell whose per-axis squared
+/// offsets from the query are `off` (same operation order as [`d2_of`], so it is exact).
+#[inline(always)]
+fn box_d2(off: &[f32; 3]) -> f32 {
+    off[0] + off[1] + off[2]
+}
+
+/// The `K` best candidates so far, sorted by (d2, id); empty entries have `slot == NONE`,
+/// `id == NONE` and the search bound as `d2`.
+#[derive(Clone, Copy, Debug)]
+struct Best<const K: usize> {
+    d2: [f32; K],
+    slot: [u32; K],
+    id: [u32; K],
+}
+
+impl<const K: usize> Best<K> {
+    #[inline(always)]
+    fn offer(&mut self, d2: f32, slot: u32, id: u32) {
+        // Caller checked d2 <= self.d2[K - 1].
+        if d2 == self.d2[K - 1] && id >= self.id[K - 1] {
+            return;
+        }
+        let mut j = K - 1;
+        while j > 0 && (d2 < self.d2[j - 1] || (d2 == self.d2[j - 1] && id < self.id[j - 1])) {
+            self.d2[j] = self.d2[j - 1];
+            self.slot[j] = self.slot[j - 1];
+            self.id[j] = self.id[j - 1];
+            j -= 1;
+        }
+        self.d2[j] = d2;
+        self.slot[j] = slot;
+        self.id[j] = id;
+    }
+}
+
+/// Stack entry of the search: breadth-first node and its cell offsets and bound.
+#[derive(Clone, Copy, Debug, Default)]
+struct Entry {
+    node: u32,
+    off: [f32; 3],
+    bound: f32,
+}
+
+impl NnTree {
+    /// Builds the tree over the finite points of `points` (2 threads for large inputs).
+    pub fn build(points: &[Point3<f32>]) -> Self {
+        let items: Vec<Item> = points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+            .map(|(i, p)| Item {
+                p: [p.x, p.y, p.z],
+                id: i as u32,
+            })
+            .collect();
+        Self::from_items(items)
+    }
+
+    fn from_items(mut items: Vec<Item>) -> Self {
+        let n = items.len();
+        let mut depth = 0u32;
+        while n.div_ceil(1usize << depth) > LEAF {
+            depth += 1;
+        }
+        let leaves = 1usize << depth;
+        let cap = n.div_ceil(leaves).max(1).next_multiple_of(4);
+        let mut nodes = vec![Node::default(); leaves];
+        let par = u32::from(std::thread::available_parallelism().map_or(1, |p| p.get()) > 1);
+        let mut written = Vec::with_capacity(leaves);
+        build_rec(&mut items, depth, 1, par, &mut written);
+        for (i, nd) in written {
+            nodes[i] = nd;
+        }
+        let mut ranges = Vec::with_capacity(leaves);
+        leaf_ranges(0, n, depth, &mut ranges);
+        let mut coords = vec![f32::NAN; leaves * 3 * cap];
+        let mut ids = vec![NONE; leaves * cap];
+        for (k, &(lo, hi)) in ranges.iter().enumerate() {
+            let leaf = &mut items[lo..hi];
+            leaf.sort_unstable_by_key(|it| it.id);
+            let block = &mut coords[k * 3 * cap..(k + 1) * 3 * cap];
+            for (j, it) in leaf.iter().enumerate() {
+                block[j] = it.p[0];
+                block[cap + j] = it.p[1];
+                block[2 * cap + j] = it.p[2];
+                ids[k * cap + j] = it.id;
+            }
+        }
+        NnTree {
+            nodes,
+            depth,
+            cap,
+            coords,
+            ids,
+            len: n,
+        }
+    }
+
+    /// Number of (finite) points in the tree.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Bytes of heap memory held.
+    pub fn heap_bytes(&self) -> usize {
+        self.nodes.len() * std::mem::size_of::<Node>() + self.coords.len() * 4 + self.ids.len() * 4
+    }
+
+    #[inline]
+    fn id_index(&self, slot: u32) -> usize {
+        let s = slot as usize;
+        let b = 3 * self.cap;
+        (s / b) * self.cap + s % b
+    }
+
+    /// Input index of a slot returned by a search.
+    #[inline]
+    pub fn id(&self, slot: u32) -> u32 {
+        self.ids[self.id_index(slot)]
+    }
+
+    /// Coordinates of a slot returned by a search.
+    #[inline]
+    pub fn point(&self, slot: u32) -> [f32; 3] {
+        let s = slot as usize;
+        [
+            self.coords[s],
+            self.coords[s + self.cap],
+            self.coords[s + 2 * self.cap],
+        ]
+    }
+
+    /// `f32` squared distance of a slot to `q` (the expression the searches use).
+    #[inline]
+    pub fn dist2(&self, slot: u32, q: &[f32; 3]) -> f32 {
+        let p = self.point(slot);
+        d2_of(p[0], p[1], p[2], q)
+    }
+
+    /// Whether `slot` denotes a point of this tree.
+    pub fn is_slot(&self, slot: u32) -> bool {
+        let s = slot as usize;
+        slot != NONE
+            && s < self.coords.len()
+            && s % (3 * self.cap) < self.cap
+            && self.ids[self.id_index(slot)] != NONE
+    }
+
+    /// Nearest point: `(input index, distance_m)`; `None` on an empty tree.
+    pub fn nearest(&self, q: &Point3<f32>) -> Option<(usize, f32)> {
+        self.nearest_sq(&[q.x, q.y, q.z])
+            .map(|(i, d2)| (i as usize, d2.sqrt()))
+    }
+
+    /// Nearest point `(input index, f32 squared distance)`; `None` on an empty tree.
+    pub fn nearest_sq(&self, q: &[f32; 3]) -> Option<(u32, f32)> {
+        let c = self.nearest_slot(q, f32::INFINITY, NONE)?;
+        Some((self.id(c.slot), c.d2))
+    }
+
+    /// Nearest points of many queries, `(input index, f32 squared distance)` each (`None` on an
+    /// empty tree), written to `out` in query order. Same answers as [`Self::nearest_sq`] per
+    /// query; faster on spatially coherent queries because each query starts from the previous
+    /// answer as a hint.
+    pub fn nearest_batch(&self, queries: &[Point3<f32>], out: &mut Vec<Option<(u32, f32)>>) {
+        out.clear();
+        out.reserve(queries.len());
+        let mut hint = NONE;
+        for q in queries {
+            let c = self.nearest_slot(&[q.x, q.y, q.z], f32::INFINITY, hint);
+            out.push(c.map(|c| (self.id(c.slot), c.d2)));
+            hint = c.map_or(NONE, |c| c.slot);
+        }
+    }
+
+    /// Nearest point within `bound2` (inclusive, f32 squared distance), as a slot. A valid
+    /// `hint` slot (any point, e.g. the previous answer) only speeds the search up.
+    pub fn nearest_slot(&self, q: &[f32; 3], bound2: f32, hint: u32) -> Option<Cand> {
+        if self.len == 0 {
+            return None;
+        }
+        let mut best = Cand {
+            d2: bound2,
+            slot: NONE,
+        };
+        let mut best_id = NONE;
+        if self.is_slot(hint) {
+            let d2 = self.dist2(hint, q);
+            if d2 <= bound2 {
+                best = Cand { d2, slot: hint };
+                best_id = self.id(hint);
+            }
+        }
+        let cap = self.cap;
+        self.search(q, best.d2, |k, r2: &mut f32| {
+            let base = k * 3 * cap;
+            let block = &self.coords[base..base + 3 * cap];
+            let m = leaf_min(block, cap, q);
+            if m <= best.d2 {
+                // Rare: this leaf improves (or ties) the best; its first minimum has the lowest
+                // input index within the leaf (leaves are sorted by index).
+                let (xs, rest) = block.split_at(cap);
+                let (ys, zs) = rest.split_at(cap);
+                for j in 0..cap {
+                    if d2_of(xs[j], ys[j], zs[j], q) == m {
+                        let id = self.ids[k * cap + j];
+                        if m < best.d2 || id < best_id {
+                            best = Cand {
+                                d2: m,
+                                slot: (base + j) as u32,
+                            };
+                            best_id = id;
+                        }
+                        break;
+                    }
+                }
+                *r2 = best.d2;
+            }
+        });
+        (best.slot != NONE).then_some(best)
+    }
+
+    /// The `K` nearest points within `bound2` (inclusive, f32 squared distance), nearest first,
+    /// ties by input index; missing ones have `slot == NONE` and `d2 == bound2`. A smaller
+    /// `bound2` only speeds the search up as long as it is at least the `K`-th nearest squared
+    /// distance (e.g. the largest distance to `K` known points).
+    pub fn nearest_k_slots<const K: usize>(&self, q: &[f32; 3], bound2: f32) -> [Cand; K] {
+        let mut b = Best::<K> {
+            d2: [bound2; K],
+            slot: [NONE; K],
+            id: [NONE; K],
+        };
+        if self.len > 0 && K > 0 {
+            let cap = self.cap;
+            self.search(q, bound2, |k, r2: &mut f32| {
+                let base = k * 3 * cap;
+                let block = &self.coords[base..base + 3 * cap];
+                let (xs, rest) = block.split_at(cap);
+                let (ys, zs) = rest.split_at(cap);
+                let ids = &self.ids[k * cap..(k + 1) * cap];
+                for (c, ((x4, y4), z4)) in xs
+                    .chunks_exact(4)
+                    .zip(ys.chunks_exact(4))
+                    .zip(zs.chunks_exact(4))
+                    .enumerate()
+                {
+                    let d: [f32; 4] = std::array::from_fn(|l| d2_of(x4[l], y4[l], z4[l], q));
+                    let w = b.d2[K - 1];
+                    let any = (d[0] <= w) | (d[1] <= w) | (d[2] <= w) | (d[3] <= w);
+                    if any {
+                        for (l, &dl) in d.iter().enumerate() {
+                            if dl <= b.d2[K - 1] {
+                                let j = 4 * c + l;
+                                b.offer(dl, (base + j) as u32, ids[j]);
+                            }
+                        }
+                    }
+                }
+                *r2 = b.d2[K - 1];
+            });
+        }
+        std::array::from_fn(|j| Cand {
+            d2: b.d2[j],
+            slot: b.slot[j],
+        })
+    }
+
+    /// Depth-first traversal of the leaves whose cells may hold a point within the pruning
+    /// bound `r2` (inclusive); `leaf(k, &mut r2)` scans leaf `k` and may lower `r2`.
+    #[inline(always)]
+    fn search(&self, q: &[f32; 3], mut r2: f32, mut leaf: impl FnMut(usize, &mut f32)) {
+        let first_leaf = 1usize << self.depth;
+        // At most one pending sibling per level (depth <= 28 for u32 indices).
+        let mut stack = [Entry::default(); 32];
+        let mut sp = 0usize;
+        let mut cur = Entry {
+            node: 1,
+            off: [0.0; 3],
+            bound: 0.0,
+        };
+        loop {
+            let mut i = cur.node as usize;
+            let off = cur.off;
+            while i < first_leaf {
+                let n = self.nodes[i];
+                let a = n.axis as usize;
+                let diff = q[a] - n.split;
+                let left = i << 1;
+                let (near, far) = if diff < 0.0 {
+                    (left, left | 1)
+                } else {
+                    (left | 1, left)
+                };
+                let mut foff = off;
+                foff[a] = diff * diff;
+                let b = box_d2(&foff);
+                if b <= r2 {
+                    stack[sp] = Entry {
+                        node: far as u32,
+                        off: foff,
+                        bound: b,
+                    };
+                    sp = sp.wrapping_add(1);
+                }
+                i = near;
+            }
+            leaf(i.wrapping_sub(first_leaf), &mut r2);
+            loop {
+                if sp == 0 {
+                    return;
+                }
+                sp = sp.wrapping_sub(1);
+                cur = stack[sp];
+                if cur.bound <= r2 {
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// Minimum `f32` squared distance from `q` over one leaf block (NaN padding never wins).
+#[inline(always)]
+fn leaf_min(block: &[f32], cap: usize, q: &[f32; 3]) -> f32 {
+    let (xs, rest) = block.split_at(cap);
+    let (ys, zs) = rest.split_at(cap);
+    let mut m = [f32::INFINITY; 4];
+    for ((x4, y4), z4) in xs
+        .chunks_exact(4)
+        .zip(ys.chunks_exact(4))
+        .zip(zs.chunks_exact(4))
+    {
+        for l in 0..4 {
+            let d = d2_of(x4[l], y4[l], z4[l], q);
+            m[l] = if d < m[l] { d } else { m[l] };
+        }
+    }
+    let a = if m[1] < m[0] { m[1] } else { m[0] };
+    let b = if m[3] < m[2] { m[3] } else { m[2] };
+    if b < a {
+        b
+    } else {
+        a
+    }
+}

@@ -41,7 +41,7 @@ pub struct JobBudgets {
 }
 
 /// Geometry of the optional petiole approach (`[mission.petiole_approach]`).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct ApproachGeometry {
     /// The lowest petiole whose centroid is at least this high in `{P_i}` is chosen.
     pub min_height_m: f64,
@@ -49,6 +49,13 @@ pub struct ApproachGeometry {
     pub standoff_m: f64,
     /// Final distance of the flange from the centroid (0 = touch).
     pub touch_distance_m: f64,
+    /// Speed fractions of the move to the stand-off and of the guarded move (the envelope
+    /// checks them like the mission does).
+    pub move_speed_frac: f64,
+    pub touch_speed_frac: f64,
+    /// The mission's envelope: plans whose moves it would refuse are skipped here, and the
+    /// mission checks again before moving.
+    pub envelope: crate::safety::Envelope,
 }
 
 /// What the planner thread needs (from config).
@@ -488,7 +495,7 @@ impl PlannerWorker {
     /// x axis down), first at the stand-off, then at the touch distance. TCP = flange (a cutter
     /// would add its tool offset here).
     fn plan_approach(&mut self, seed: Joints) -> (JobStatus, u64, Payload) {
-        let (Some(ws), Some(g)) = (&self.ws, self.s.approach) else {
+        let (Some(ws), Some(g)) = (&self.ws, &self.s.approach) else {
             return (JobStatus::Failed, 0, Payload::None);
         };
         let none = Payload::Approach {
@@ -500,49 +507,76 @@ impl PlannerWorker {
         let Some(seg) = &ws.seg else {
             return (JobStatus::Done, 1, none);
         };
-        let chosen = seg
-            .petioles
-            .iter()
-            .enumerate()
-            .filter(|(_, p)| p.centroid_m[2] >= g.min_height_m)
-            .min_by(|a, b| a.1.centroid_m[2].total_cmp(&b.1.centroid_m[2]));
-        let Some((i, p)) = chosen else {
-            return (JobStatus::Done, 1, none);
-        };
-        let c = p.centroid_m;
-        let c_b = ws.t_b_p * Point3::new(c[0], c[1], c[2]);
-        let horiz = nalgebra::Vector3::new(c_b.x, c_b.y, 0.0);
-        let Some(d) = horiz.try_normalize(1e-6) else {
-            return (JobStatus::Done, 1, none);
-        };
-        let x = nalgebra::Vector3::new(0.0, 0.0, -1.0);
-        let y = d.cross(&x);
-        let rot =
-            nalgebra::UnitQuaternion::from_matrix(&nalgebra::Matrix3::from_columns(&[x, y, d]));
-        let at = |dist: f64| {
-            Isometry3::from_parts(nalgebra::Translation3::from(c_b.coords - d * dist), rot)
-        };
-        let pre = self
-            .ik
-            .solve(&at(g.standoff_m), &seed)
-            .ok()
-            .map(|s| s.q_rad);
-        let touch = pre.and_then(|q| {
-            self.ik
-                .solve(&at(g.touch_distance_m), &q)
-                .ok()
-                .map(|s| s.q_rad)
+        // Petioles lowest first; for each, every closed-form IK branch of the stand-off (nearest
+        // the current joints first) with the touch pose solved from it; the first plan whose two
+        // moves pass the envelope wins. Without one, the first IK-feasible plan is returned (the
+        // mission's envelope check then records the refusal) or the first petiole (no IK).
+        let mut order: Vec<usize> = (0..seg.petioles.len())
+            .filter(|&i| seg.petioles[i].centroid_m[2] >= g.min_height_m)
+            .collect();
+        order.sort_by(|a, b| {
+            seg.petioles[*a].centroid_m[2].total_cmp(&seg.petioles[*b].centroid_m[2])
         });
-        (
-            JobStatus::Done,
-            2,
-            Payload::Approach {
+        let mut fallback: Option<Payload> = None;
+        let mut quanta = 1u64;
+        for i in order {
+            let c = seg.petioles[i].centroid_m;
+            let c_b = ws.t_b_p * Point3::new(c[0], c[1], c[2]);
+            let horiz = nalgebra::Vector3::new(c_b.x, c_b.y, 0.0);
+            let Some(d) = horiz.try_normalize(1e-6) else {
+                continue;
+            };
+            let x = nalgebra::Vector3::new(0.0, 0.0, -1.0);
+            let y = d.cross(&x);
+            let rot =
+                nalgebra::UnitQuaternion::from_matrix(&nalgebra::Matrix3::from_columns(&[x, y, d]));
+            let at = |dist: f64| {
+                Isometry3::from_parts(nalgebra::Translation3::from(c_b.coords - d * dist), rot)
+            };
+            let target_b_m = [c_b.x, c_b.y, c_b.z];
+            let mut branches = [[0.0; 6]; hal::kinematics::analytic::MAX_ANALYTIC];
+            let n = self
+                .ik
+                .closed_form_solutions(&at(g.standoff_m), &seed, &mut branches);
+            quanta += 1 + n as u64;
+            let mut first_ik: Option<(Joints, Joints)> = None;
+            for pre in branches.iter().take(n) {
+                let Ok(t) = self.ik.solve(&at(g.touch_distance_m), pre) else {
+                    continue;
+                };
+                let touch = t.q_rad;
+                first_ik.get_or_insert((*pre, touch));
+                let ok = g
+                    .envelope
+                    .check_arm_move(&seed, pre, g.move_speed_frac)
+                    .and_then(|_| g.envelope.check_arm_move(pre, &touch, g.touch_speed_frac))
+                    .is_ok();
+                if ok {
+                    return (
+                        JobStatus::Done,
+                        quanta,
+                        Payload::Approach {
+                            petiole: Some(i as u16),
+                            target_b_m,
+                            pre: Some(*pre),
+                            touch: Some(touch),
+                        },
+                    );
+                }
+            }
+            let cand = Payload::Approach {
                 petiole: Some(i as u16),
-                target_b_m: [c_b.x, c_b.y, c_b.z],
-                pre,
-                touch,
-            },
-        )
+                target_b_m,
+                pre: first_ik.map(|p| p.0),
+                touch: first_ik.map(|p| p.1),
+            };
+            let better = first_ik.is_some()
+                && !matches!(fallback, Some(Payload::Approach { pre: Some(_), .. }));
+            if fallback.is_none() || better {
+                fallback = Some(cand);
+            }
+        }
+        (JobStatus::Done, quanta, fallback.unwrap_or(none))
     }
 
     fn finish(&mut self, summary: PlantSummary) {

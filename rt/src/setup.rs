@@ -271,6 +271,9 @@ pub fn planner_settings(
                 min_height_m: a.min_height_m,
                 standoff_m: a.standoff_m,
                 touch_distance_m: a.touch_distance_m,
+                move_speed_frac: cfg.localization.move_speed_frac,
+                touch_speed_frac: a.speed_frac,
+                envelope: envelope(cfg, t_f_c),
             }
         }),
         t_f_c,

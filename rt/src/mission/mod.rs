@@ -1583,6 +1583,7 @@ impl Mission {
     /// The planned petiole approach: both poses are envelope-checked before anything moves; an
     /// approach that cannot be done is recorded and the plant is reported as phenotyped.
     fn on_approach_plan(&mut self, now: Duration, io: &mut Io, payload: Payload) {
+        let mut refusal = Note::None;
         let (outcome, petiole, target, plan) = match payload {
             Payload::Approach {
                 petiole: None,
@@ -1597,12 +1598,14 @@ impl Mission {
             } => {
                 let speed = self.p.approach_speed_frac.unwrap_or(0.05);
                 let from = self.q_now();
-                let ok = self
+                let checked = self
                     .env
                     .check_arm_move(&from, &pre, self.p.move_speed_frac)
-                    .and_then(|_| self.env.check_arm_move(&pre, &touch, speed))
-                    .is_ok();
-                if ok {
+                    .and_then(|_| self.env.check_arm_move(&pre, &touch, speed));
+                if let Err(v) = checked {
+                    refusal = Note::Violation(v);
+                }
+                if checked.is_ok() {
                     (
                         ApproachOutcome::PlannerFailed, // replaced by Reached at the touch
                         petiole,
@@ -1636,7 +1639,7 @@ impl Mission {
                 }
             }
             None => {
-                self.enter(now, io, Phase::Report, Note::None);
+                self.enter(now, io, Phase::Report, refusal);
                 self.finish_plant(now, io, PlantStatus::Done);
             }
         }

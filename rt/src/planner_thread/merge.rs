@@ -4,14 +4,12 @@
 //! the model has no point in the same `merge_voxel_m` voxel (keeps the model bounded and keeps
 //! the original points with their channels, e.g. simulated ground-truth labels).
 //!
-//! One budget quantum per ICP iteration (deterministic). This is the rt crate's own small ICP
-//! on `planner::spatial::KdIndex` + `planner::rigid::kabsch`; `planner::registration` (issue 2)
-//! replaces it when it lands (same contract: `Outcome` with best-so-far alignment).
+//! ICP is `planner::registration::icp` (budget, best-so-far `Outcome`, bit-identical for any
+//! thread count); the voxel-deduplicating append is the rt side's own (it keeps every channel).
 
 use nalgebra::{Isometry3, Point3};
-use planner::rigid::kabsch;
+use planner::registration::{icp, IcpParams, IcpTarget};
 use planner::spatial::voxel::voxel_key;
-use planner::spatial::KdIndex;
 use planner::{Budget, Cloud, Outcome, Status};
 use std::collections::HashSet;
 
@@ -39,10 +37,6 @@ pub struct MergeStats {
     pub correction: Isometry3<f64>,
 }
 
-fn to64(p: &Point3<f32>) -> Point3<f64> {
-    Point3::new(p.x as f64, p.y as f64, p.z as f64)
-}
-
 /// Aligns `frame` onto `global` and appends its new points (see module docs).
 pub fn merge_into(
     global: &mut Cloud,
@@ -50,49 +44,40 @@ pub fn merge_into(
     s: &MergeSettings,
     budget: Budget,
 ) -> Outcome<MergeStats> {
-    let mut meter = budget.start();
     let mut corr = Isometry3::identity();
     let mut rmsd = f64::NAN;
     let mut overlap = 0.0;
     let mut iters = 0;
+    let mut status = Status::Done;
+    let mut quanta = 0;
     if !global.is_empty() && !frame.is_empty() {
-        let kd = KdIndex::build(global.points());
-        let gp = global.points();
-        let d2max = (s.d_icp_m * s.d_icp_m) as f32;
-        let mut prev = f64::INFINITY;
-        // Subsample the frame for the correspondence search (every k-th point, deterministic).
-        let step = (frame.len() / 4000).max(1);
-        while iters < s.iter_icp {
-            if !meter.charge(1) {
-                break;
+        // §3.7 with the planner's ICP (issue 2: exact NN tree, correspondence reuse).
+        let target = IcpTarget::new(global.points());
+        let params = IcpParams {
+            max_corr_m: s.d_icp_m,
+            max_iters: s.iter_icp as usize,
+            eps_rmse_m: s.eps_m,
+            threads: 0,
+        };
+        let out = icp(
+            frame.points(),
+            &target,
+            &Isometry3::identity(),
+            &params,
+            budget,
+        );
+        quanta = out.quanta_used;
+        let r = out.result;
+        overlap = r.fitness;
+        iters = r.iterations as u32;
+        match out.status {
+            Status::Failed(_) => {}
+            st if r.correspondences >= s.min_pairs => {
+                corr = r.transform;
+                rmsd = r.rmse_m;
+                status = st;
             }
-            iters += 1;
-            let mut pairs: Vec<(Point3<f64>, Point3<f64>)> = Vec::new();
-            let mut se = 0.0;
-            for p in frame.points().iter().step_by(step) {
-                let q = corr * to64(p);
-                let qf = Point3::new(q.x as f32, q.y as f32, q.z as f32);
-                if let Some((i, d2)) = kd.nearest(&qf) {
-                    if d2 <= d2max {
-                        se += d2 as f64;
-                        pairs.push((q, to64(&gp[i])));
-                    }
-                }
-            }
-            let n_sub = frame.len().div_ceil(step);
-            overlap = pairs.len() as f64 / n_sub.max(1) as f64;
-            if pairs.len() < s.min_pairs {
-                break;
-            }
-            rmsd = (se / pairs.len() as f64).sqrt();
-            let Some(delta) = kabsch(pairs.iter().copied()) else {
-                break;
-            };
-            corr = delta * corr;
-            if (prev - rmsd).abs() < s.eps_m {
-                break;
-            }
-            prev = rmsd;
+            st => status = st,
         }
     }
     // Append aligned points into empty voxels of the model.
@@ -101,7 +86,8 @@ pub fn merge_into(
         global.points().iter().map(|p| voxel_key(p, leaf)).collect();
     let mut appended = 0;
     for i in 0..frame.len() {
-        let q = corr * to64(&frame.points()[i]);
+        let p = frame.points()[i];
+        let q = corr * Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
         let qf = Point3::new(q.x as f32, q.y as f32, q.z as f32);
         if occupied.insert(voxel_key(&qf, leaf)) && global.push_from(frame, i).is_ok() {
             let n = global.len();
@@ -117,12 +103,8 @@ pub fn merge_into(
             appended,
             correction: corr,
         },
-        status: if meter.exhausted() {
-            Status::BudgetExhausted
-        } else {
-            Status::Done
-        },
-        quanta_used: meter.used(),
+        status,
+        quanta_used: quanta,
     }
 }
 
@@ -150,7 +132,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "KNOWN FAILING at 10:28: the ICP correction is not applied on this synthetic grid (residual = the full offset); not yet debugged"]
     fn icp_recovers_a_small_offset_and_dedups_overlap() {
         let s = MergeSettings {
             d_icp_m: 0.02,

@@ -33,13 +33,13 @@ fn petiole_approach_reaches_the_touch_pose_and_is_reported() {
     // The flange when the guarded move had settled (last joint record before the retreat).
     let flange = recs
         .iter()
-        .filter_map(|r| match r {
+        .rev()
+        .find_map(|r| match r {
             Record::Telemetry(Telemetry::Joint { t, flange, .. }) if *t < t_retreat => {
                 Some(*flange)
             }
             _ => None,
         })
-        .last()
         .expect("joint records");
     let d = ((flange[0] - a.target_b_m[0]).powi(2)
         + (flange[1] - a.target_b_m[1]).powi(2)

@@ -1,7 +1,7 @@
 //! Issue 7 mission scenarios through `rt::run`: 1 (whole row over the loopback rig: the real
-//! TM5 / UGV drivers against the mock peers), 8 (camera returns empty frames), 9 (planner budget
-//! exhausted) and 10 (process killed mid-mission). Scenarios 2-7 (driver faults) are in
-//! `driver_faults.rs`.
+//! TM5 / UGV drivers against the mock peers), 2 at mission level (UGV peer dies mid-drive),
+//! 8 (camera returns empty frames), 9 (planner budget exhausted) and 10 (process killed
+//! mid-mission). Scenarios 2-7 at the driver level are in `driver_faults.rs`.
 //!
 //! Scenarios 8-10 run the simulated rig on the virtual clock (deterministic and fast); 1 runs in
 //! real time. Every scenario checks: no panic, bounded waits, a complete flight log that shows
@@ -74,17 +74,10 @@ fn plant_records(recs: &[Record]) -> Vec<&rt::report::PlantReport> {
 #[test]
 fn s1_whole_row_over_loopback_matches_the_in_process_simulation() {
     let plants = 2;
-    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/loopback.toml");
-    let mut lb = rt::config::load(file).expect("config/loopback.toml loads");
-    assert_eq!((lb.hal, lb.clock), (HalKind::Loopback, ClockKind::Real));
-    let fast = sim_config(plants, 1);
-    lb.sim = fast.sim.clone();
-    lb.mission.max_plants = plants;
-    lb.pools = fast.pools.clone();
     // executor.rt stays as in loopback.toml (SCHED_FIFO + mlockall requested; the log's RunInfo
     // says what was granted).
-    lb.mission.write_clouds = false;
-    lb.output = fast.output.clone();
+    let mut lb = loopback_config(plants);
+    assert_eq!((lb.hal, lb.clock), (HalKind::Loopback, ClockKind::Real));
     // Shared CI machines starve the peers' threads now and then; the 100 ms default feedback
     // limit is exercised by scenario 2 against the driver directly.
     lb.watchdogs.ugv_feedback.limit_ms = 400;
@@ -150,6 +143,109 @@ fn s1_whole_row_over_loopback_matches_the_in_process_simulation() {
         );
     }
     assert_eq!(res_lb.report.ended, "end_of_row");
+}
+
+/// A 1-plant loopback config from `config/loopback.toml` with the fast test camera.
+fn loopback_config(plants: u32) -> Config {
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/loopback.toml");
+    let mut lb = rt::config::load(file).expect("config/loopback.toml loads");
+    let fast = sim_config(plants, 1);
+    lb.sim = fast.sim.clone();
+    lb.mission.max_plants = plants;
+    lb.pools = fast.pools.clone();
+    lb.mission.write_clouds = false;
+    lb.output = fast.output.clone();
+    lb
+}
+
+/// Scenario 2 at mission level: the UGV peer dies for 1 s while the UGV drives along the row.
+/// The mission's feedback watchdog (default 100 ms limit, reaction SafeStop) trips, the UGV is
+/// stopped and no drive is commanded while the peer is gone; when the feedback is back the
+/// mission recovers and the row ends normally. Everything is in the flight log.
+#[test]
+fn s2_mission_ugv_peer_dies_mid_drive_safe_stop_then_resume() {
+    let mut cfg = loopback_config(1);
+    cfg.executor.bare_sleep_baseline_ticks = 0;
+    assert_eq!(cfg.watchdogs.ugv_feedback.limit_ms, 100);
+    // Driving starts ~3 s into the mission (arm to the travel pose first) and lasts ~3 s.
+    let (at_ms, for_ms) = (4500u64, 1000u64);
+    let mut req = RunRequest::new(cfg, out_dir("s2-mission"));
+    req.loopback_faults.ugv = hil_tests::FaultPlan {
+        events: vec![hil_tests::FaultEvent::at(
+            at_ms,
+            hil_tests::Fault::Disconnect {
+                channel: hil_tests::Channel::Can,
+            },
+        )
+        .for_ms(for_ms)],
+    };
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let phases: Vec<(Duration, rt::mission::phase::Phase, rt::telemetry::Note)> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::Telemetry(Telemetry::Phase { t, phase, note, .. }) => Some((*t, *phase, *note)),
+            _ => None,
+        })
+        .collect();
+    use rt::mission::phase::Phase;
+    // The trip caused by the dead peer (others may come from a loaded machine).
+    let window = (
+        // The peers start ~0.5-1 s before the mission clock (rig set-up), so the window is wide.
+        Duration::from_millis(at_ms.saturating_sub(1500)),
+        Duration::from_millis(at_ms + for_ms + 500),
+    );
+    let trip = phases
+        .iter()
+        .find(|(t, p, n)| {
+            *p == Phase::SafeStop
+                && matches!(
+                    n,
+                    rt::telemetry::Note::Watchdog(rt::watchdog::WatchdogTrip::UgvFeedback { .. })
+                )
+                && *t >= window.0
+                && *t <= window.1
+        })
+        .copied()
+        .expect("the feedback watchdog tripped while the peer was dead");
+    eprintln!("SafeStop at {:.3} s: {:?}", trip.0.as_secs_f64(), trip.2);
+    // After the trip: no drive until the peer is back (the next DriveRow comes after it).
+    let resumed = phases
+        .iter()
+        .find(|(t, p, _)| *t > trip.0 && *p == Phase::DriveRow)
+        .map(|(t, _, _)| *t);
+    if let Some(r) = resumed {
+        assert!(
+            r >= Duration::from_millis(at_ms + for_ms) - Duration::from_millis(300),
+            "drive resumed at {r:?} while the peer was still dead"
+        );
+    }
+    // While the peer is dead the logged speed is its last (stale) report; once it is back and
+    // before the mission drives again, the vehicle reports standing still (nothing commanded it:
+    // SafeStop / ToTravel never send motion).
+    let until = resumed.unwrap_or(Duration::MAX);
+    let stopped = recs.iter().any(|r| {
+        matches!(r, Record::Telemetry(Telemetry::Ugv { t, linear_mps, .. })
+            if *t > trip.0 && *t < until && linear_mps.abs() < 0.01)
+    });
+    assert!(
+        stopped,
+        "the UGV reported standing still before the drive resumed"
+    );
+    assert!(
+        res.report
+            .faults
+            .get("watchdog_trips")
+            .copied()
+            .unwrap_or(0)
+            >= 1
+    );
+    assert_eq!(res.report.ended, "end_of_row", "the mission ended cleanly");
+    assert_eq!(
+        res.report.plants.len(),
+        1,
+        "the plant is reported, not lost"
+    );
 }
 
 /// Scenario 8: the camera returns empty frames from the second Stage-1 capture on. Stage 1

@@ -248,6 +248,121 @@ fn s2_mission_ugv_peer_dies_mid_drive_safe_stop_then_resume() {
     );
 }
 
+fn phases(recs: &[Record]) -> Vec<(Duration, rt::mission::phase::Phase, rt::telemetry::Note)> {
+    recs.iter()
+        .filter_map(|r| match r {
+            Record::Telemetry(Telemetry::Phase { t, phase, note, .. }) => Some((*t, *phase, *note)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Scenario 3 at mission level: the UGV reports e-stop (0x211 byte 0 = 1) for 1 s while driving.
+/// In the tick that reads the frame the mission commands zero UGV motion and the arm's
+/// `StopAndClearBuffer()` (SafeStop with the UGV fault note), and recovers after the e-stop clears.
+#[test]
+fn s3_mission_ugv_estop_safe_stops_in_the_same_tick() {
+    let mut cfg = loopback_config(1);
+    cfg.executor.bare_sleep_baseline_ticks = 0;
+    cfg.watchdogs.ugv_feedback.limit_ms = 400; // only the e-stop is under test here
+    let (at_ms, for_ms) = (4500u64, 1000u64);
+    let mut req = RunRequest::new(cfg, out_dir("s3-mission"));
+    req.loopback_faults.ugv = hil_tests::FaultPlan {
+        events: vec![hil_tests::FaultEvent::at(at_ms, hil_tests::Fault::EStop).for_ms(for_ms)],
+    };
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let ph = phases(&recs);
+    use rt::mission::phase::Phase;
+    let stop = ph
+        .iter()
+        .find(|(t, p, n)| {
+            *p == Phase::SafeStop
+                && *n == rt::telemetry::Note::UgvFault
+                && *t >= Duration::from_millis(at_ms.saturating_sub(1500))
+                && *t <= Duration::from_millis(at_ms + for_ms + 500)
+        })
+        .expect("SafeStop on the e-stop frame is logged");
+    eprintln!("e-stop SafeStop at {:.3} s", stop.0.as_secs_f64());
+    let ugv = res
+        .report
+        .faults
+        .get("ugv.estop_events")
+        .copied()
+        .unwrap_or(0);
+    assert!(ugv >= 1, "the link counted the e-stop ({ugv})");
+    assert_eq!(res.report.ended, "end_of_row");
+    assert_eq!(
+        res.report.plants.len(),
+        1,
+        "the plant is reported, not lost"
+    );
+}
+
+/// Scenario 4 at mission level: the Modbus server stalls for 2 s. The arm-state watchdog
+/// (limit 200 ms, reaction `pause` in loopback.toml) pauses the mission, the driver reconnects
+/// and the mission continues; the pause and the driver's timeouts are in the log.
+#[test]
+fn s4_mission_modbus_stall_pauses_then_continues() {
+    let mut cfg = loopback_config(1);
+    cfg.executor.bare_sleep_baseline_ticks = 0;
+    cfg.watchdogs.ugv_feedback.limit_ms = 400; // only the arm state is under test here
+    let (at_ms, for_ms) = (4500u64, 2000u64);
+    let mut req = RunRequest::new(cfg, out_dir("s4-mission"));
+    req.loopback_faults.tm = hil_tests::FaultPlan {
+        events: vec![hil_tests::FaultEvent::at(
+            at_ms,
+            hil_tests::Fault::Stall {
+                channel: hil_tests::Channel::Modbus,
+            },
+        )
+        .for_ms(for_ms)],
+    };
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let ph = phases(&recs);
+    let pause = ph
+        .iter()
+        .find(|(t, _, n)| {
+            matches!(
+                n,
+                rt::telemetry::Note::Watchdog(rt::watchdog::WatchdogTrip::ArmState { .. })
+            ) && *t >= Duration::from_millis(at_ms.saturating_sub(1500))
+                && *t <= Duration::from_millis(at_ms + for_ms + 500)
+        })
+        .expect("the arm-state watchdog pause is logged");
+    eprintln!(
+        "arm-state pause at {:.3} s: {:?}",
+        pause.0.as_secs_f64(),
+        pause.2
+    );
+    let timeouts = res
+        .report
+        .faults
+        .get("tm5.modbus_timeouts")
+        .copied()
+        .unwrap_or(0)
+        + res
+            .report
+            .faults
+            .get("tm5.modbus_disconnects")
+            .copied()
+            .unwrap_or(0);
+    assert!(timeouts >= 1, "the driver saw the stall");
+    // The mission went on after the stall: a later phase change exists.
+    assert!(
+        ph.iter()
+            .any(|(t, _, _)| *t > pause.0 + Duration::from_millis(for_ms)),
+        "the mission continued after the stall"
+    );
+    assert_eq!(res.report.ended, "end_of_row");
+    assert_eq!(
+        res.report.plants.len(),
+        1,
+        "the plant is reported, not lost"
+    );
+}
+
 /// Scenario 8: the camera returns empty frames from the second Stage-1 capture on. Stage 1
 /// ends per the thesis rule (empty cloud, §3.14) and the plant is reported `incomplete`, not
 /// lost; the empty frames are visible in the log.

@@ -384,7 +384,12 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     records.sort_by_key(|r| r.plant);
 
     let ticks = tick_histograms(rate, &stats, bare.as_ref());
-    let faults = fault_counts(&counters, &links, &pool, &stats);
+    let mut faults = fault_counts(&counters, &links, &pool, &stats);
+    for c in &rig.counters {
+        for (k, v) in (c.read)() {
+            faults.insert(format!("{}.{k}", c.driver), v);
+        }
+    }
     let plants_done = records
         .iter()
         .filter(|r| r.status == PlantStatus::Done)

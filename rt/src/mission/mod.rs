@@ -737,7 +737,23 @@ impl Mission {
                 self.safe_stop(now, io, SafeCause::Fault, Note::Watchdog(t));
                 true
             }
-            Reaction::Pause => true,
+            Reaction::Pause => {
+                // The mission holds (no new step) until the input is fresh again; the pause is
+                // recorded once per trip.
+                if first {
+                    self.emit(
+                        io,
+                        Telemetry::Phase {
+                            t: now,
+                            plant: self.cur.map(|c| c.idx),
+                            marker_id: self.cur.map(|c| c.marker_id),
+                            phase: self.phase,
+                            note: Note::Watchdog(t),
+                        },
+                    );
+                }
+                true
+            }
             Reaction::AbortPlant => {
                 self.await_cap = None;
                 if self.cur.is_some() && self.phase != Phase::Report {

@@ -363,6 +363,85 @@ fn s4_mission_modbus_stall_pauses_then_continues() {
     );
 }
 
+/// Scenarios 5, 6 and 7 at mission level, in one mission: Modbus exception and truncated
+/// replies, a Listen Node CPERR on a motion script (not resent yet: see below), and corrupt CAN
+/// traffic (unknown ids, wrong DLC, bad cannelloni version). Each is
+/// rejected and counted by its driver (the counts are in the log's DriverCounters and in
+/// report.json), nothing panics, the plant is reported and the row ends normally.
+#[test]
+fn s5_s6_s7_mission_protocol_faults_are_counted_and_the_mission_goes_on() {
+    use hil_tests::{Channel, Corruption, Fault, FaultEvent, FaultPlan};
+    let mut cfg = loopback_config(1);
+    cfg.executor.bare_sleep_baseline_ticks = 0;
+    cfg.watchdogs.ugv_feedback.limit_ms = 400;
+    let mut req = RunRequest::new(cfg, out_dir("s567-mission"));
+    req.loopback_faults.tm = FaultPlan {
+        events: vec![
+            FaultEvent::at(3000, Fault::ModbusException { code: 4 }).times(5),
+            FaultEvent::at(
+                3500,
+                Fault::Corrupt {
+                    channel: Channel::Modbus,
+                    corruption: Corruption::Truncated,
+                },
+            )
+            .times(3),
+            FaultEvent::at(5000, Fault::ListenNodeCperr { code: 2 }).times(1),
+        ],
+    };
+    let can = |c: Corruption| {
+        FaultEvent::at(
+            4000,
+            Fault::Corrupt {
+                channel: Channel::Can,
+                corruption: c,
+            },
+        )
+        .times(5)
+    };
+    req.loopback_faults.ugv = FaultPlan {
+        events: vec![
+            can(Corruption::UnknownId),
+            can(Corruption::WrongDlc),
+            can(Corruption::BadVersion),
+        ],
+    };
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let f = |k: &str| res.report.faults.get(k).copied().unwrap_or(0);
+    for k in [
+        "tm5.modbus_exceptions",
+        "tm5.ln_cperr",
+        "ugv.unknown_id",
+        "ugv.wrong_dlc",
+        "ugv.transport_decode",
+    ] {
+        eprintln!("{k} = {}", f(k));
+        assert!(f(k) >= 1, "{k} counted");
+    }
+    // A cut-short Modbus reply is an I/O error: counted, connection dropped and re-made.
+    assert!(
+        f("tm5.modbus_malformed") + f("tm5.modbus_timeouts") + f("tm5.modbus_disconnects") >= 1,
+        "truncated Modbus replies counted"
+    );
+    // Documented current behaviour (issue 7 note): the driver does not resend a script the
+    // controller answered with CPERR; the lost motion's tag is reported lost and the mission's
+    // motion timeout ends the plant as a driver fault (reported, not lost) and goes on.
+    let p = &res.report.plants[0];
+    eprintln!("plant: {:?} {}", p.status, p.status_detail);
+    let logged = recs.iter().any(|r| {
+        matches!(r, Record::DriverCounters(c) if c.driver == "ugv"
+            && c.counters.iter().any(|(k, v)| k == "wrong_dlc" && *v >= 1))
+    });
+    assert!(logged, "the rejected frames are visible in the flight log");
+    assert_eq!(res.report.ended, "end_of_row");
+    assert_eq!(
+        res.report.plants.len(),
+        1,
+        "the plant is reported, not lost"
+    );
+}
+
 /// Scenario 8: the camera returns empty frames from the second Stage-1 capture on. Stage 1
 /// ends per the thesis rule (empty cloud, §3.14) and the plant is reported `incomplete`, not
 /// lost; the empty frames are visible in the log.

@@ -741,16 +741,7 @@ impl Mission {
                 // The mission holds (no new step) until the input is fresh again; the pause is
                 // recorded once per trip.
                 if first {
-                    self.emit(
-                        io,
-                        Telemetry::Phase {
-                            t: now,
-                            plant: self.cur.map(|c| c.idx),
-                            marker_id: self.cur.map(|c| c.marker_id),
-                            phase: self.phase,
-                            note: Note::Watchdog(t),
-                        },
-                    );
+                    self.note_in_place(now, io, Note::Watchdog(t));
                 }
                 true
             }
@@ -766,16 +757,7 @@ impl Mission {
             }
             Reaction::Log => {
                 if first {
-                    self.emit(
-                        io,
-                        Telemetry::Phase {
-                            t: now,
-                            plant: self.cur.map(|c| c.idx),
-                            marker_id: self.cur.map(|c| c.marker_id),
-                            phase: self.phase,
-                            note: Note::Watchdog(t),
-                        },
-                    );
+                    self.note_in_place(now, io, Note::Watchdog(t));
                 }
                 false
             }
@@ -1659,6 +1641,20 @@ impl Mission {
                 self.finish_plant(now, io, PlantStatus::Done);
             }
         }
+    }
+
+    /// Records `note` against the current phase without changing it.
+    fn note_in_place(&mut self, now: Duration, io: &mut Io, note: Note) {
+        self.emit(
+            io,
+            Telemetry::Phase {
+                t: now,
+                plant: self.cur.map(|c| c.idx),
+                marker_id: self.cur.map(|c| c.marker_id),
+                phase: self.phase,
+                note,
+            },
+        );
     }
 
     fn start_segment(&mut self, now: Duration, io: &mut Io) {

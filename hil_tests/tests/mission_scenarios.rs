@@ -26,20 +26,9 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-/// A small simulated row on the virtual clock (the rt tests' fast settings).
+/// A small simulated row on the virtual clock, without figures.
 fn sim_config(plants: u32, seed: u64) -> Config {
-    let mut c = Config::default();
-    c.sim.seed = seed;
-    c.sim.plants = plants;
-    c.mission.max_plants = plants;
-    c.sim.camera_width = 212;
-    c.sim.camera_height = 120;
-    c.pools.frame_capacity_points = 212 * 120;
-    c.pools.cloud_frames = 3;
-    c.executor.rt.sched_fifo = false;
-    c.executor.rt.mlockall = false;
-    c.mission.write_clouds = false;
-    c.output.run_subdir = false;
+    let mut c = Config::small_test_row(plants, seed);
     c.output.figures = false;
     c
 }

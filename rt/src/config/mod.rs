@@ -131,6 +131,25 @@ pub fn check_config(path: impl AsRef<Path>) -> Result<String, ConfigError> {
 }
 
 impl Config {
+    /// A small, fast simulated row for tests and quick looks: `plants` plants of seed `seed` on
+    /// the virtual clock, a 212x120 camera (pool frames sized to it), 3 pool frames, no RT
+    /// requests (SCHED_FIFO / mlockall), no cloud files, output straight into the run folder.
+    pub fn small_test_row(plants: u32, seed: u64) -> Config {
+        let mut c = Config::default();
+        c.sim.seed = seed;
+        c.sim.plants = plants;
+        c.mission.max_plants = plants;
+        c.sim.camera_width = 212;
+        c.sim.camera_height = 120;
+        c.pools.frame_capacity_points = 212 * 120;
+        c.pools.cloud_frames = 3;
+        c.executor.rt.sched_fifo = false;
+        c.executor.rt.mlockall = false;
+        c.mission.write_clouds = false;
+        c.output.run_subdir = false;
+        c
+    }
+
     /// Parses and validates TOML text.
     pub fn from_toml_str(src: &str) -> Result<Config, ConfigError> {
         let cfg: Config = toml::from_str(src).map_err(|e| error::parse_error(src, &e))?;

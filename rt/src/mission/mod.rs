@@ -946,12 +946,7 @@ impl Mission {
             Phase::ApproachPre => {
                 if self.move_settled(now, io) {
                     let touch = self.approach_q.map(|(_, t)| t);
-                    let speed = self.p.approach_speed_frac.unwrap_or(0.05);
-                    if let Some(t) = touch {
-                        if self.command_move(now, io, t, speed) {
-                            self.enter(now, io, Phase::ApproachTouch, Note::None);
-                        }
-                    }
+                    self.approach_leg(now, io, touch, Phase::ApproachTouch);
                 }
             }
             Phase::ApproachTouch => {
@@ -960,12 +955,7 @@ impl Mission {
                         a.outcome = ApproachOutcome::Reached;
                     }
                     let pre = self.approach_q.map(|(p, _)| p);
-                    let speed = self.p.approach_speed_frac.unwrap_or(0.05);
-                    if let Some(p) = pre {
-                        if self.command_move(now, io, p, speed) {
-                            self.enter(now, io, Phase::ApproachRetreat, Note::None);
-                        }
-                    }
+                    self.approach_leg(now, io, pre, Phase::ApproachRetreat);
                 }
             }
             Phase::ApproachRetreat => {
@@ -1576,6 +1566,16 @@ impl Mission {
             c.rounds = self.round;
         }
         self.start_occlusion(now, io);
+    }
+
+    /// One guarded leg of the petiole approach (touch or retreat) at the approach speed.
+    fn approach_leg(&mut self, now: Duration, io: &mut Io, target: Option<Joints>, next: Phase) {
+        let speed = self.p.approach_speed_frac.unwrap_or(0.05);
+        if let Some(q) = target {
+            if self.command_move(now, io, q, speed) {
+                self.enter(now, io, next, Note::None);
+            }
+        }
     }
 
     /// The planned petiole approach: both poses are envelope-checked before anything moves; an

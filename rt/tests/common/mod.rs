@@ -6,29 +6,10 @@ use rt::config::Config;
 use rt::run::{run, RtHook, RunRequest, RunResult};
 use std::path::PathBuf;
 
-/// A fast test row: `plants` plants, low camera resolution, virtual clock.
+/// A fast test row: `plants` plants, low camera resolution, virtual clock
+/// (`Config::small_test_row`; its poses and keep-out boxes are the config defaults).
 pub fn test_config(plants: u32, seed: u64) -> Config {
-    let mut c = Config::default();
-    c.sim.seed = seed;
-    c.sim.plants = plants;
-    c.mission.max_plants = plants;
-    c.sim.camera_width = 212;
-    c.sim.camera_height = 120;
-    c.pools.frame_capacity_points = 212 * 120;
-    c.pools.cloud_frames = 3;
-    c.executor.rt.sched_fifo = false;
-    c.executor.rt.mlockall = false;
-    c.mission.write_clouds = false;
-    c.output.run_subdir = false;
-    // Search/travel pose looking ahead-down at the row (markers are seen while driving).
-    c.safety.travel_pose_deg = [45.0, -30.0, 135.0, -45.0, 90.0, 0.0];
-    // The sim arm base sits 0.18 m above the foam: a steeper wrist for the sweep, and the UGV
-    // body box below the foam level of the simulated rig.
-    c.localization.q_init_deg = [-90.0, -30.0, 135.0, -45.0, 90.0, 0.0];
-    if let Some(b) = c.safety.keep_out.iter_mut().find(|b| b.name == "ugv_body") {
-        b.max_m[2] = -0.25;
-    }
-    c
+    Config::small_test_row(plants, seed)
 }
 
 /// A fresh output folder under the target dir.

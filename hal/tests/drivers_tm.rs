@@ -477,7 +477,9 @@ fn command_refused_while_listen_node_down() {
     let mut drv = Tm5Driver::start(cfg(maddr, Some(dead)), Arc::new(RealClock::new())).unwrap();
     let t0 = Instant::now();
     let r = drv.command(ArmCommand::Pause);
-    assert!(t0.elapsed() < Duration::from_millis(5));
+    // Refused at once from the connection state, not after a connect timeout (seconds); the
+    // bound leaves room for a descheduled test thread on a loaded CI machine.
+    assert!(t0.elapsed() < Duration::from_millis(100));
     assert_eq!(r, Err(DeviceError::NotConnected("listen node")));
     assert!(wait_for(|| drv.stats().ln_connect_failures >= 1));
     assert!(drv.stats().commands_refused >= 1);

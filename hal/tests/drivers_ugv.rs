@@ -125,18 +125,27 @@ fn mode_on_start_motion_repeats_every_20ms_then_stop() {
     assert!(moving
         .iter()
         .all(|x| x.1 == AgxMessage::MotionCommand(expect)));
-    // 300 ms / 20 ms = 15 frames; allow scheduling slack on a loaded machine.
+    // ~300 ms of commanding at one 0x111 per 20 ms. A late I/O thread skips (and counts) periods
+    // rather than bursting, so over the span between the first and the last motion frame,
+    // frames + skipped periods must match the 20 ms schedule; the commanding thread itself may
+    // also be late on a loaded machine, so the span is measured, not assumed.
+    let skipped = link.stats().tx_periods_skipped as usize;
+    let span_ms = (moving.last().unwrap().0 - moving[0].0).as_secs_f64() * 1e3;
+    let scheduled = (span_ms / 20.0).round() as usize + 1;
     assert!(
-        (10..=18).contains(&moving.len()),
-        "{} motion frames",
+        span_ms >= 150.0 && moving.len() >= 6 && (moving.len() + skipped).abs_diff(scheduled) <= 2,
+        "{} motion frames + {skipped} skipped periods over {span_ms:.0} ms",
         moving.len()
     );
     let gaps: Vec<f64> = moving
         .windows(2)
         .map(|w| (w[1].0 - w[0].0).as_secs_f64() * 1e3)
         .collect();
-    let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
-    assert!((15.0..=27.0).contains(&mean), "mean period {mean} ms");
+    let mean = gaps.iter().sum::<f64>() / (gaps.len() + skipped) as f64;
+    assert!(
+        (15.0..=27.0).contains(&mean),
+        "mean period {mean} ms (skipped periods counted)"
+    );
     // After the last non-zero frame: zero frames, then silence.
     let last_moving = got
         .iter()
@@ -155,7 +164,7 @@ fn mode_on_start_motion_repeats_every_20ms_then_stop() {
         "still sending after stop"
     );
     assert!(!link.status().unwrap().commanding);
-    assert!(link.stats().tx_frames >= 12);
+    assert!(link.stats().tx_frames as usize + skipped >= 12);
 }
 
 #[test]

@@ -11,6 +11,9 @@ impl Counter {
     pub fn inc(&self) {
         self.0.fetch_add(1, Ordering::Relaxed);
     }
+    pub fn add(&self, n: u64) {
+        self.0.fetch_add(n, Ordering::Relaxed);
+    }
     pub fn get(&self) -> u64 {
         self.0.load(Ordering::Relaxed)
     }
@@ -64,4 +67,7 @@ pub struct MockUgvStats {
     pub feedback_dropped: Counter,
     pub feedback_corrupted: Counter,
     pub feedback_stalled_ticks: Counter,
+    /// Feedback periods skipped because the mock's thread woke more than one period late
+    /// (skip policy: no burst catch-up; the next period starts from the late wake-up).
+    pub feedback_periods_skipped: Counter,
 }

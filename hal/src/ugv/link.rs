@@ -78,6 +78,9 @@ pub struct UgvCounters {
     pub estop_events: AtomicU64,
     /// Command frames seen on the bus (another master, or our own echo on a real bus).
     pub foreign_commands: AtomicU64,
+    /// 0x111 repeat periods skipped because the I/O thread woke more than one period late
+    /// (skip policy: no burst catch-up; the schedule restarts from the late wake-up).
+    pub tx_periods_skipped: AtomicU64,
 }
 
 /// A plain copy of [`UgvCounters`].
@@ -99,6 +102,7 @@ pub struct UgvStats {
     pub mailbox_full: u64,
     pub estop_events: u64,
     pub foreign_commands: u64,
+    pub tx_periods_skipped: u64,
 }
 
 impl UgvStats {
@@ -133,6 +137,7 @@ impl UgvCounters {
             mailbox_full: l(&self.mailbox_full),
             estop_events: l(&self.estop_events),
             foreign_commands: l(&self.foreign_commands),
+            tx_periods_skipped: l(&self.tx_periods_skipped),
         }
     }
 }
@@ -374,6 +379,12 @@ impl<T: CanTransport> LinkIo<T> {
                 }
                 next_tx += period;
                 if next_tx < now {
+                    if self.st.commanding || self.stopping > 0 {
+                        let late = (now - next_tx).as_nanos() / period.as_nanos();
+                        self.c
+                            .tx_periods_skipped
+                            .fetch_add(1 + late as u64, Ordering::Relaxed);
+                    }
                     next_tx = now + period;
                 }
             }

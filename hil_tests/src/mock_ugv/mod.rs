@@ -310,6 +310,9 @@ impl Peer {
                 self.tick(now, dt);
                 next_tick += period;
                 if next_tick < now {
+                    let late = now - next_tick;
+                    let skipped = 1 + late.as_nanos() / period.as_nanos();
+                    self.stats.feedback_periods_skipped.add(skipped as u64);
                     next_tick = now + period;
                 }
             }

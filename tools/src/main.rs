@@ -9,6 +9,7 @@ mod bench_core;
 mod bench_ik;
 mod bench_plant;
 mod dump;
+mod eval_seg;
 mod sim_frame;
 mod tm;
 mod ugv;
@@ -45,6 +46,8 @@ enum Cmd {
     Audit(audit::Args),
     /// Print flight-log records as JSON lines.
     Dump(dump::Args),
+    /// Confusion matrix of the rt planner's organ segmentation on a ground-truth-labelled cloud.
+    EvalSeg(eval_seg::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -58,5 +61,6 @@ fn main() -> anyhow::Result<()> {
         Cmd::Ugv(c) => ugv::run(c),
         Cmd::Audit(a) => audit::run(a),
         Cmd::Dump(a) => dump::run(a),
+        Cmd::EvalSeg(a) => eval_seg::run(a),
     }
 }

@@ -89,6 +89,10 @@ enum SafeCause {
 
 /// Arm history ring length (for `q(tmf)` interpolation, §1.4 note).
 const ARM_HIST: usize = 128;
+/// UGV odometry history (feedback stamps) for dating marker detections while driving.
+const ODOM_HIST: usize = 128;
+/// Overshoot of a marker's stop point beyond which the UGV backs up to it, m.
+const REVERSE_TOLERANCE_M: f64 = 0.03;
 
 /// The row mission.
 pub struct Mission {
@@ -108,6 +112,7 @@ pub struct Mission {
     arm: Option<ArmState>,
     ugv: Option<UgvFeedback>,
     arm_hist: heapless::Deque<(Duration, Joints), ARM_HIST>,
+    odom_hist: heapless::Deque<(Duration, f64), ODOM_HIST>,
     arm_tag: u32,
     move_tag: u32,
     move_since: Duration,
@@ -116,6 +121,9 @@ pub struct Mission {
     odom_start: Option<f64>,
     /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
     stop_at_odom: Option<f64>,
+    /// Drive direction towards `stop_at_odom`: +1 along the row, -1 backing up to a marker that
+    /// was first seen (occluded before) only after the UGV had passed its stop point.
+    drive_dir: f64,
     /// Planned petiole approach: (stand-off joints, touch joints).
     approach_q: Option<(Joints, Joints)>,
     /// When the drive command is next re-sent (see [`DRIVE_REFRESH`]).
@@ -179,6 +187,7 @@ impl Mission {
             arm: None,
             ugv: None,
             arm_hist: heapless::Deque::new(),
+            odom_hist: heapless::Deque::new(),
             arm_tag: 0,
             move_tag: 0,
             move_since: Duration::ZERO,
@@ -186,6 +195,7 @@ impl Mission {
             move_done_at: None,
             odom_start: None,
             stop_at_odom: None,
+            drive_dir: 1.0,
             approach_q: None,
             drive_refresh_at: Duration::ZERO,
             ugv_enabled: false,
@@ -418,6 +428,26 @@ impl Mission {
         prev.map(|p| p.1).unwrap_or_else(|| self.q_now())
     }
 
+    /// Odometry (m) at `t`, interpolated in the feedback history; the newest value when `t` is
+    /// after it, the oldest kept one when before. A detection is ~1-3 camera periods old when it
+    /// arrives; at 0.2 m/s that is several centimetres of travel the stop must not overshoot.
+    fn odom_at(&self, t: Duration) -> f64 {
+        let mut prev: Option<&(Duration, f64)> = None;
+        for s in self.odom_hist.iter() {
+            if s.0 >= t {
+                return match prev {
+                    Some(p) if s.0 > p.0 => {
+                        let a = (t - p.0).as_secs_f64() / (s.0 - p.0).as_secs_f64();
+                        p.1 + (s.1 - p.1) * a
+                    }
+                    _ => s.1,
+                };
+            }
+            prev = Some(s);
+        }
+        prev.map(|p| p.1).unwrap_or_else(|| self.odom_m())
+    }
+
     fn poll_detector(&mut self, now: Duration, io: &mut Io) -> bool {
         if now < self.next_detect {
             return false;
@@ -540,7 +570,12 @@ impl Mission {
     fn send_drive(&mut self, now: Duration, io: &mut Io) -> bool {
         let q = self.q_now();
         let moving = self.arm.is_none_or(|a| a.moving);
-        let v = self.p.ugv_cruise_mps;
+        // Backing up to an overshot marker at half the cruise speed.
+        let v = if self.drive_dir < 0.0 {
+            -0.5 * self.p.ugv_cruise_mps
+        } else {
+            self.p.ugv_cruise_mps
+        };
         if let Err(vi) = self.env.check_ugv_motion(v, 0.0, &q, moving) {
             self.counters.safety_refusals += 1;
             self.safe_stop(now, io, SafeCause::Violation, Note::Violation(vi));
@@ -580,6 +615,14 @@ impl Mission {
             self.arm = Some(a);
         }
         if let Some(u) = io.ugv.feedback() {
+            if self.odom_hist.back().is_none_or(|b| u.stamp > b.0) {
+                if self.odom_hist.is_full() {
+                    let _ = self.odom_hist.pop_front();
+                }
+                let _ = self
+                    .odom_hist
+                    .push_back((u.stamp, 0.5 * (u.odom_left_m + u.odom_right_m)));
+            }
             self.ugv = Some(u);
         }
         while let Some(r) = io.links.results.pop() {
@@ -1049,8 +1092,14 @@ impl Mission {
             return;
         }
         if let Some(stop) = self.stop_at_odom {
-            if self.odom_m() >= stop {
+            let reached = if self.drive_dir < 0.0 {
+                self.odom_m() <= stop
+            } else {
+                self.odom_m() >= stop
+            };
+            if reached {
                 self.stop_at_odom = None;
+                self.drive_dir = 1.0;
                 let _ = io.ugv.command(UgvCommand::Stop);
                 self.enter(now, io, Phase::StopUgv, Note::None);
                 return;
@@ -1068,16 +1117,16 @@ impl Mission {
                 if self.p.registry_entry(d.id).is_none() || self.processed.contains(&d.id) {
                     continue;
                 }
+                // Along-row position on the odometry axis (detections have different ages).
                 let x = (self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m)
                     .translation
-                    .x;
+                    .x
+                    + self.odom_at(d.stamp);
                 if best.is_none_or(|(_, bx)| x < bx) {
                     best = Some((d, x));
                 }
             }
-            let pending_ahead = self
-                .stop_at_odom
-                .map(|s| s - self.odom_m() + self.p.stop_x_offset_m);
+            let pending_ahead = self.stop_at_odom.map(|s| s + self.p.stop_x_offset_m);
             let take = match (best, pending_ahead) {
                 (Some((d, x)), Some(p)) => {
                     (x < p - 0.05 && self.cur.is_none_or(|c| c.marker_id != d.id)).then_some(d)
@@ -1093,8 +1142,21 @@ impl Mission {
                 // §2 step 2: stop with the marker abeam of the arm base. The detection gives the
                 // marker's x in {B} (driving direction); dead-reckon the rest on odometry.
                 let t_b_m = self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m;
-                let ahead = (t_b_m.translation.x - self.p.stop_x_offset_m).max(0.0);
-                self.stop_at_odom = Some(self.odom_m() + ahead);
+                let ahead = t_b_m.translation.x - self.p.stop_x_offset_m;
+                // Dead-reckoned from where the UGV was when the frame was taken.
+                let stop = self.odom_at(d.stamp) + ahead;
+                self.stop_at_odom = Some(stop);
+                // A marker first seen after its stop point was passed (occluded by leaves on
+                // the way): back up to it rather than measure from a pose the arm cannot reach.
+                let dir = if stop < self.odom_m() - REVERSE_TOLERANCE_M {
+                    -1.0
+                } else {
+                    1.0
+                };
+                if dir != self.drive_dir {
+                    self.drive_dir = dir;
+                    self.drive_refresh_at = now; // re-command at once in the new direction
+                }
                 let entry = *self.p.registry_entry(d.id).expect("checked registered");
                 self.cur = Some(CurPlant {
                     idx: self.next_plant_idx,

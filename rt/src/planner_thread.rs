@@ -281,7 +281,7 @@ impl PlannerWorker {
         let mut quanta = n_frame as u64 / 1000 + 1;
         let decision = ws.heights.check_frame(n_filtered);
         if let Stage1Decision::StopEmptyFrame { .. } = decision {
-            let h = planner::plant::plant_height_m(&ws.global).unwrap_or(0.0);
+            let h = planner::plant::plant_height_above_root_m(&ws.global).unwrap_or(0.0);
             return (
                 JobStatus::Done,
                 quanta,
@@ -304,7 +304,7 @@ impl PlannerWorker {
         );
         quanta += m.quanta_used;
         let status = status_of(&m.status);
-        let h = planner::plant::plant_height_m(&ws.global).unwrap_or(0.0); // Eq 6.20
+        let h = planner::plant::plant_height_above_root_m(&ws.global).unwrap_or(0.0); // Eq 6.20 from the root
         let mut stage1_stop = None;
         if stage == Stage::Stage1 {
             if let Stage1Decision::StopHeightConverged { .. } = ws.heights.push_height(h) {

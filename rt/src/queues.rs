@@ -155,6 +155,9 @@ pub enum PlantStatus {
     DriverFault,
     /// The mission ended (time limit / end-mission policy) while the plant was in progress.
     Aborted,
+    /// A registered plant whose board was never detected on the drive along the row (reported
+    /// at the end of the row so no registered plant goes missing silently).
+    NotSeen,
 }
 
 /// How a job ended (mirrors `planner::Status` without the heap-carrying reason).

@@ -71,6 +71,12 @@ pub fn mission_params(
         ugv_stopped_mps: 0.01,
         row_length_m: m.row_length_m,
         stop_x_offset_m: 0.35,
+        relocate_max: m.relocate_max,
+        relocate_step_m: m.relocate_step_m,
+        relocate_marker_x_m: m.relocate_marker_x_m,
+        relocate_unseen_x_m: m.relocate_unseen_x_m,
+        relocate_plant_tolerance_m: m.relocate_plant_tolerance_m,
+        search_gap_m: m.search_gap_m,
         max_plants: m.max_plants,
         max_duration: (m.max_duration_s > 0)
             .then(|| Duration::from_secs(u64::from(m.max_duration_s))),

@@ -45,6 +45,8 @@ pub enum Note {
         accepted: bool,
     },
     AveragingTimeout,
+    /// The closer view was hidden: the board is averaged from the pose the sweep found it at.
+    AverageAtSweepPose,
     QueueFull,
     MissionTimeLimit,
     EndOfRow {
@@ -57,6 +59,13 @@ pub enum Note {
         success: bool,
         no_progress: bool,
         rounds: u8,
+    },
+    /// No board detected on the way for `search_gap_m`: the UGV stops and sweeps.
+    SearchStop,
+    /// A re-localization attempt for the current plant: UGV shift along the row.
+    Relocate {
+        attempt: u8,
+        shift_m: f64,
     },
 }
 

@@ -1,5 +1,6 @@
 //! A small simulated row against ground truth (issue 6 accuracy criteria). The figures are
-//! printed; the asserts are the levels this build actually reaches (see the issue note).
+//! printed; the asserts are the levels this build actually reaches (see the issue note):
+//! every plant phenotyped, median height error <= 10 mm.
 
 mod common;
 
@@ -35,15 +36,12 @@ fn small_simulated_row_phenotypes_every_plant() {
             r.organ_accuracy
         );
     }
-    // Measured on this build (seed 3, 3 plants): 2 plants reported, one Done, one NoMarker
-    // (its board is not seen during the sweep); the issue's "no plant lost" is NOT met yet.
+    // Seed 3, 3 plants: plant 0's board is hidden from the sweep at the first stop (two
+    // re-localizations, averaged from the sweep pose), plant 2's board is never seen from the
+    // travel pose (found by a search stop). No plant is lost.
+    assert_eq!(res.records.len(), 3, "every registered plant reported");
     assert!(
-        res.records.len() >= 2,
-        "plants reported: {}",
-        res.records.len()
-    );
-    assert!(
-        res.records.iter().any(|r| r.status == PlantStatus::Done),
+        res.records.iter().all(|r| r.status == PlantStatus::Done),
         "statuses {:?}",
         res.records.iter().map(|r| r.status).collect::<Vec<_>>()
     );
@@ -56,5 +54,5 @@ fn small_simulated_row_phenotypes_every_plant() {
     assert!(dir.join("report.md").exists());
     assert!(dir.join("stage1_heights.png").exists());
     let med = acc.median_height_error_m.expect("heights measured");
-    assert!(med <= 0.02, "median height error {med} m");
+    assert!(med <= 0.01, "median height error {med} m");
 }

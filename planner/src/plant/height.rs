@@ -8,6 +8,17 @@ pub fn plant_height_m(cloud: &Cloud) -> Option<f64> {
     cloud.bounds().map(|(lo, hi)| (hi.z - lo.z) as f64)
 }
 
+/// Height above the root of a cloud in the plant frame `{P_i}` (z = 0 at the root, from the
+/// marker registry's `T_M_P`, §3.13): `max_z - min(min_z, 0)`. Eq 6.20 ([E31]) measures from
+/// `min_z`, which the thesis notes is ~0; when the stem base is hidden (a leaf in front of it, or
+/// no head-on view low enough) `min_z` is above the root and Eq 6.20 under-reads by that much,
+/// while the root is known from the localization. `None` for an empty cloud.
+pub fn plant_height_above_root_m(cloud: &Cloud) -> Option<f64> {
+    cloud
+        .bounds()
+        .map(|(lo, hi)| (hi.z as f64) - (lo.z as f64).min(0.0))
+}
+
 /// Stage-1 stopping parameters (§4).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
@@ -121,5 +132,24 @@ mod tests {
             Stage1Decision::StopEmptyFrame { points: 99 }
         );
         assert_eq!(t.plant_height_m(), Some(0.505));
+    }
+
+    #[test]
+    fn height_above_root_counts_a_hidden_base() {
+        use nalgebra::Point3;
+        let mut c = Cloud::new(crate::Channels::XYZ);
+        for z in [0.05f32, 0.3, 0.62] {
+            c.push(Point3::new(0.0, 0.0, z)).unwrap();
+        }
+        // Base hidden: Eq 6.20 reads 0.57, the root (z = 0) gives 0.62.
+        assert!((plant_height_m(&c).unwrap() - 0.57).abs() < 1e-6);
+        assert!((plant_height_above_root_m(&c).unwrap() - 0.62).abs() < 1e-6);
+        // Points below the root (foam noise) count as in Eq 6.20.
+        c.push(Point3::new(0.0, 0.0, -0.01)).unwrap();
+        assert!((plant_height_above_root_m(&c).unwrap() - 0.63).abs() < 1e-6);
+        assert_eq!(
+            plant_height_above_root_m(&Cloud::new(crate::Channels::XYZ)),
+            None
+        );
     }
 }

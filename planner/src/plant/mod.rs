@@ -31,7 +31,9 @@ pub use filter::{
     plant_filter, plant_filter_into, rgb_to_hsv, BoxRoi, FilterStats, HsvWindow, PlantFilterConfig,
 };
 pub use headon::{head_on_viewpoints, tilt_deg, HeadOnConfig, HeadOnViewpoint};
-pub use height::{plant_height_m, HeightTracker, Stage1Config, Stage1Decision};
+pub use height::{
+    plant_height_above_root_m, plant_height_m, HeightTracker, Stage1Config, Stage1Decision,
+};
 pub use occlusion::{
     occlusion_check, relevant_regions, OcclusionConfig, OcclusionReport, RelevanceConfig,
     StemHistogram,

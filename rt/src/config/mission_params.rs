@@ -191,6 +191,24 @@ pub struct MissionConfig {
     pub on_recovery: RecoveryPolicy,
     /// Write PLY clouds (merged, stem, organ-labelled) per plant.
     pub write_clouds: bool,
+    /// Re-localizations per plant when the sweep misses the marker or the closer view is out
+    /// of reach: arm to travel pose, UGV shift, new sweep (0 = fail the plant at once).
+    pub relocate_max: u8,
+    /// UGV shift when the marker was not seen (first back, then this far past the stop), m.
+    pub relocate_step_m: f64,
+    /// Along-row board position in `{B}` a re-localization of a seen but unreachable board aims
+    /// for (closer view planned from the dead-reckoned pose), m.
+    pub relocate_marker_x_m: f64,
+    /// Along-row board position in `{B}` a re-localization of a board the sweep missed aims for
+    /// (seen more from above, past the plant's own low leaves), m.
+    pub relocate_unseen_x_m: f64,
+    /// A localized plant whose x in `{B}` is further than this from `relocate_marker_x_m` is
+    /// brought there by a UGV shift (pose carried over on odometry) before Stage 1, m.
+    pub relocate_plant_tolerance_m: f64,
+    /// Search stop: with no board detected on the way for this far since the last stop, stop
+    /// and sweep (a board hidden from the travel pose); 0 = off. A little over the plant
+    /// spacing.
+    pub search_gap_m: f64,
     pub petiole_approach: PetioleApproachConfig,
 }
 
@@ -200,12 +218,18 @@ impl Default for MissionConfig {
             ugv_cruise_mps: 0.2,
             ugv_stopped_mps: 0.01,
             recovery_hold_ms: 500,
-            row_length_m: 4.0,
+            row_length_m: 4.6,
             max_plants: 0,
             max_duration_s: 0,
             on_plant_failure: PlantFailurePolicy::NextPlant,
             on_recovery: RecoveryPolicy::Resume,
             write_clouds: true,
+            relocate_max: 2,
+            relocate_step_m: 0.12,
+            relocate_marker_x_m: 0.2,
+            relocate_unseen_x_m: 0.12,
+            relocate_plant_tolerance_m: 0.05,
+            search_gap_m: 0.7,
             petiole_approach: PetioleApproachConfig::default(),
         }
     }
@@ -282,6 +306,16 @@ impl MissionConfig {
         v.positive_f("row_length_m", self.row_length_m, 1000.0);
         v.range("max_plants", self.max_plants, 0, 100_000);
         v.range("max_duration_s", self.max_duration_s, 0, 7 * 24 * 3600);
+        v.range("relocate_max", self.relocate_max, 0, 10);
+        v.positive_f("relocate_step_m", self.relocate_step_m, 1.0);
+        v.range_f("relocate_marker_x_m", self.relocate_marker_x_m, -1.0, 1.0);
+        v.range_f("relocate_unseen_x_m", self.relocate_unseen_x_m, -1.0, 1.0);
+        v.range_f("search_gap_m", self.search_gap_m, 0.0, 100.0);
+        v.positive_f(
+            "relocate_plant_tolerance_m",
+            self.relocate_plant_tolerance_m,
+            1.0,
+        );
         v.section("petiole_approach", |v| {
             let p = &self.petiole_approach;
             v.range_f("min_height_m", p.min_height_m, 0.0, 3.0);

@@ -60,6 +60,8 @@ pub struct MissionCounters {
     pub stale_results: u64,
     pub plants_done: u32,
     pub plants_failed: u32,
+    /// UGV re-positionings for a marker not seen / out of reach (all plants).
+    pub relocations: u32,
 }
 
 /// The plant being worked on.
@@ -79,6 +81,8 @@ struct CurPlant {
     started: Duration,
     phase_ms: [Duration; N_GROUPS],
     approach: Option<ApproachSummary>,
+    /// UGV re-positionings made for this plant's marker (bounded by `relocate_max`).
+    relocations: u8,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,11 +123,17 @@ pub struct Mission {
     move_timeout: Duration,
     move_done_at: Option<Duration>,
     odom_start: Option<f64>,
+    /// Odometry of the last stop (plant or search); a search stop is made `search_gap_m` on.
+    search_from_odom: Option<f64>,
     /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
     stop_at_odom: Option<f64>,
     /// Drive direction towards `stop_at_odom`: +1 along the row, -1 backing up to a marker that
     /// was first seen (occluded before) only after the UGV had passed its stop point.
     drive_dir: f64,
+    /// UGV shift (m along the row) to make once the arm is in its travel pose (Relocate).
+    pending_shift_m: f64,
+    /// The current drive is a short re-positioning at reduced speed, not cruising.
+    relocating: bool,
     /// Planned petiole approach: (stand-off joints, touch joints).
     approach_q: Option<(Joints, Joints)>,
     /// When the drive command is next re-sent (see [`DRIVE_REFRESH`]).
@@ -134,6 +144,21 @@ pub struct Mission {
     detections: heapless::Vec<MarkerDetection, 8>,
     last_det_stamp: Option<Duration>,
     target_marker: Option<u32>,
+    /// Latest sighting of the target board: `T_B_M` then and the odometry then (its along-row
+    /// position on the odometry axis is `odom + x`).
+    target_seen: Option<(Isometry3<f64>, f64)>,
+    /// Re-localization of a marker seen but out of reach: its pose in `{B}` and the odometry at
+    /// the detection; after the UGV shift it is dead-reckoned and the closer view planned from
+    /// it directly (the N_avg averaging at the closer view then measures it again).
+    reloc_marker: Option<(Isometry3<f64>, f64)>,
+    /// Plant localized too far along the row: its averaged `T_B_P` and the odometry then,
+    /// dead-reckoned after the UGV shift.
+    reloc_plant: Option<(Isometry3<f64>, f64)>,
+    /// Arm pose at which the sweep saw the target board (valid until the UGV moves): the
+    /// averaging falls back to it when the closer view is hidden.
+    q_found: Option<Joints>,
+    /// The current averaging runs at `q_found`, not at the closer view.
+    avg_at_sweep_pose: bool,
     tmf: Option<(Duration, Isometry3<f64>)>,
     avg: MarkerAverager,
     avg_retries: u32,
@@ -194,8 +219,11 @@ impl Mission {
             move_timeout: Duration::ZERO,
             move_done_at: None,
             odom_start: None,
+            search_from_odom: None,
             stop_at_odom: None,
             drive_dir: 1.0,
+            pending_shift_m: 0.0,
+            relocating: false,
             approach_q: None,
             drive_refresh_at: Duration::ZERO,
             ugv_enabled: false,
@@ -203,6 +231,11 @@ impl Mission {
             detections: heapless::Vec::new(),
             last_det_stamp: None,
             target_marker: None,
+            target_seen: None,
+            reloc_marker: None,
+            reloc_plant: None,
+            q_found: None,
+            avg_at_sweep_pose: false,
             tmf: None,
             avg: MarkerAverager::default(),
             avg_retries: 0,
@@ -546,6 +579,32 @@ impl Mission {
         self.enter(now, io, Phase::SafeStop, note);
     }
 
+    /// End of row: the next registered plant that was neither processed nor seen gets a
+    /// `NotSeen` record (one per call; the caller waits for its job). `false` when none is left
+    /// (or the mission stopped early on purpose: plant limit / time limit / end-mission policy).
+    fn report_not_seen(&mut self, now: Duration, io: &mut Io) -> bool {
+        let limit_hit = self.p.max_plants > 0 && self.processed.len() as u32 >= self.p.max_plants;
+        if limit_hit || self.end_after_plant || self.processed.is_full() {
+            return false;
+        }
+        let Some(entry) = self
+            .p
+            .registry
+            .iter()
+            .copied()
+            .find(|e| !self.processed.contains(&e.marker_id))
+        else {
+            return false;
+        };
+        self.start_plant_record(now, entry.marker_id);
+        self.counters.plants_failed += 1;
+        self.finish_plant(now, io, PlantStatus::NotSeen);
+        if let Some(c) = self.cur.take() {
+            let _ = self.processed.push(c.marker_id);
+        }
+        true
+    }
+
     fn next_plant_or_end(&mut self, now: Duration, io: &mut Io) {
         if let Some(c) = self.cur.take() {
             let _ = self.processed.push(c.marker_id);
@@ -570,9 +629,9 @@ impl Mission {
     fn send_drive(&mut self, now: Duration, io: &mut Io) -> bool {
         let q = self.q_now();
         let moving = self.arm.is_none_or(|a| a.moving);
-        // Backing up to an overshot marker at half the cruise speed.
-        let v = if self.drive_dir < 0.0 {
-            -0.5 * self.p.ugv_cruise_mps
+        // Backing up to an overshot marker, and re-positioning, at half the cruise speed.
+        let v = if self.drive_dir < 0.0 || self.relocating {
+            0.5 * self.p.ugv_cruise_mps * self.drive_dir.signum()
         } else {
             self.p.ugv_cruise_mps
         };
@@ -853,10 +912,22 @@ impl Mission {
             Phase::Init => self.on_init(now, io),
             Phase::DriveRow => self.on_drive(now, io),
             Phase::StopUgv => {
-                if self
+                let stopped = self
                     .ugv
-                    .is_some_and(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps)
-                {
+                    .is_some_and(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps);
+                if stopped && self.reloc_plant.is_some() {
+                    let (t_b_p, odom_then) = self.reloc_plant.take().expect("checked");
+                    let dx = self.odom_m() - odom_then;
+                    let t_b_p_now = Translation3::new(-dx, 0.0, 0.0) * t_b_p;
+                    let (std_m, samples) = self.cur.map_or(([0.0; 3], 0), |c| (c.std_m, c.samples));
+                    self.begin_plant(now, io, t_b_p_now, std_m, samples);
+                } else if stopped && self.reloc_marker.is_some() {
+                    // Dead-reckon the board along the row (x of {B} = driving direction).
+                    let (t_b_m, odom_then) = self.reloc_marker.take().expect("checked");
+                    let dx = self.odom_m() - odom_then;
+                    let t_b_m_now = Translation3::new(-dx, 0.0, 0.0) * t_b_m;
+                    self.plan_closer_view_at(now, io, t_b_m_now);
+                } else if stopped {
                     let q = self.p.q_init;
                     if self.command_move(now, io, q, self.p.move_speed_frac) {
                         self.enter(now, io, Phase::ToQinit, Note::None);
@@ -903,12 +974,17 @@ impl Mission {
                                 self.enter(now, io, Phase::ToCloserView, Note::None);
                             }
                         }
-                        _ => self.fail_plant(
-                            now,
-                            io,
-                            PlantStatus::IkFailure,
-                            Note::IkInfeasible { view: 0 },
-                        ),
+                        _ => {
+                            // The closer view is out of reach from here: move the UGV so the
+                            // marker comes abeam of the arm, then sweep again.
+                            self.relocate_or_fail(
+                                now,
+                                io,
+                                true,
+                                PlantStatus::IkFailure,
+                                Note::IkInfeasible { view: 0 },
+                            )
+                        }
                     }
                 }
             }
@@ -1024,6 +1100,15 @@ impl Mission {
                     self.next_plant_or_end(now, io);
                 }
             }
+            Phase::Relocate => {
+                if self.move_settled(now, io) {
+                    let shift = self.pending_shift_m;
+                    self.stop_at_odom = Some(self.odom_m() + shift);
+                    self.drive_dir = if shift < 0.0 { -1.0 } else { 1.0 };
+                    self.relocating = true;
+                    self.start_drive(now, io);
+                }
+            }
             Phase::EndOfRow => {
                 if let Some(r) = self.take_result(now) {
                     self.log_job(now, io, &r);
@@ -1032,6 +1117,8 @@ impl Mission {
                     .ugv
                     .is_none_or(|u| u.linear_mps.abs() < self.p.ugv_stopped_mps)
                     && self.await_job.is_none()
+                    && self.retry_job.is_none()
+                    && !self.report_not_seen(now, io)
                 {
                     let odom_m = self.odom_m() - self.odom_start.unwrap_or(0.0);
                     self.enter(now, io, Phase::Done, Note::EndOfRow { odom_m });
@@ -1079,6 +1166,31 @@ impl Mission {
         }
     }
 
+    /// Opens the record of the plant of registered board `marker_id` (the current plant).
+    fn start_plant_record(&mut self, now: Duration, marker_id: u32) {
+        let Some(entry) = self.p.registry_entry(marker_id).copied() else {
+            return;
+        };
+        self.cur = Some(CurPlant {
+            idx: self.next_plant_idx,
+            marker_id,
+            entry,
+            workspace: false,
+            t_b_p: None,
+            std_m: [0.0; 3],
+            samples: 0,
+            stage1_views: 0,
+            stage2_views: 0,
+            rounds: 0,
+            n_global: 0,
+            started: now,
+            phase_ms: [Duration::ZERO; N_GROUPS],
+            approach: None,
+            relocations: 0,
+        });
+        self.next_plant_idx += 1;
+    }
+
     fn on_drive(&mut self, now: Duration, io: &mut Io) {
         let travelled = self.odom_m() - self.odom_start.unwrap_or(0.0);
         if travelled >= self.p.row_length_m {
@@ -1098,12 +1210,29 @@ impl Mission {
                 self.odom_m() >= stop
             };
             if reached {
+                self.search_from_odom = Some(self.odom_m());
                 self.stop_at_odom = None;
                 self.drive_dir = 1.0;
+                self.relocating = false;
                 let _ = io.ugv.command(UgvCommand::Stop);
                 self.enter(now, io, Phase::StopUgv, Note::None);
                 return;
             }
+        }
+        // Search stop (not in the thesis): no board detected on the way for `search_gap_m` (a
+        // board hidden from the travel pose by its plant's leaves): stop and sweep here.
+        let from = *self.search_from_odom.get_or_insert(self.odom_m());
+        if self.stop_at_odom.is_none()
+            && self.p.search_gap_m > 0.0
+            && self.odom_m() - from >= self.p.search_gap_m
+        {
+            self.search_from_odom = Some(self.odom_m());
+            self.cur = None;
+            self.target_marker = None;
+            self.target_seen = None;
+            let _ = io.ugv.command(UgvCommand::Stop);
+            self.enter(now, io, Phase::StopUgv, Note::SearchStop);
+            return;
         }
         // The UGV link stops a motion that is not refreshed (its command-refresh watchdog,
         // 250 ms by default, inside the vehicle's own 500 ms one): re-send it, re-checked.
@@ -1114,6 +1243,11 @@ impl Mission {
             // Nearest registered, unprocessed marker ahead (a nearer one seen later wins).
             let mut best: Option<(MarkerDetection, f64)> = None;
             for d in self.detections.iter().copied() {
+                if self.target_marker == Some(d.id) && self.cur.is_some() {
+                    // The newest sighting of the board being approached.
+                    let t_b_m = self.camera_pose(&self.q_at(d.stamp)) * d.t_c_m;
+                    self.target_seen = Some((t_b_m, self.odom_at(d.stamp)));
+                }
                 if self.p.registry_entry(d.id).is_none() || self.processed.contains(&d.id) {
                     continue;
                 }
@@ -1157,25 +1291,13 @@ impl Mission {
                     self.drive_dir = dir;
                     self.drive_refresh_at = now; // re-command at once in the new direction
                 }
-                let entry = *self.p.registry_entry(d.id).expect("checked registered");
-                self.cur = Some(CurPlant {
-                    idx: self.next_plant_idx,
-                    marker_id: d.id,
-                    entry,
-                    workspace: false,
-                    t_b_p: None,
-                    std_m: [0.0; 3],
-                    samples: 0,
-                    stage1_views: 0,
-                    stage2_views: 0,
-                    rounds: 0,
-                    n_global: 0,
-                    started: now,
-                    phase_ms: [Duration::ZERO; N_GROUPS],
-                    approach: None,
-                });
-                self.next_plant_idx += 1;
+                self.start_plant_record(now, d.id);
                 self.target_marker = Some(d.id);
+                self.target_seen = Some((t_b_m, self.odom_at(d.stamp)));
+                self.reloc_marker = None;
+                self.reloc_plant = None;
+                self.q_found = None;
+                self.avg_at_sweep_pose = false;
                 self.emit(
                     io,
                     Telemetry::Marker {
@@ -1208,18 +1330,98 @@ impl Mission {
             if let Some(d) = found {
                 let _ = io.arm.command(ArmCommand::StopAndClear);
                 self.tmf = Some((d.stamp, d.t_c_m));
+                let q_seen = self.q_at(d.stamp);
+                let t_b_m = self.camera_pose(&q_seen) * d.t_c_m;
+                self.target_seen = Some((t_b_m, self.odom_at(d.stamp)));
+                self.q_found = Some(q_seen);
+                self.avg_at_sweep_pose = false;
                 if let Some(c) = &mut self.cur {
                     if c.marker_id != d.id {
                         c.marker_id = d.id;
                         c.entry = *self.p.registry_entry(d.id).expect("checked registered");
                     }
+                } else {
+                    // Found by a search stop.
+                    self.start_plant_record(now, d.id);
+                    self.target_marker = Some(d.id);
                 }
                 self.enter(now, io, Phase::SweepStopping, Note::None);
                 return;
             }
         }
         if self.move_settled(now, io) {
-            self.fail_plant(now, io, PlantStatus::NoMarker, Note::None);
+            if self.cur.is_none() {
+                // A search stop found nothing: travel pose, drive on.
+                let q = self.p.q_travel;
+                if self.command_move(now, io, q, self.p.move_speed_frac) {
+                    self.enter(now, io, Phase::ToTravel, Note::None);
+                }
+                return;
+            }
+            // Not seen over the whole sweep (a leaf in front of the board): look again from
+            // another UGV position.
+            self.relocate_or_fail(now, io, false, PlantStatus::NoMarker, Note::None);
+        }
+    }
+
+    /// Bounded re-localization (not in the thesis, whose operator re-placed the UGV by hand):
+    /// up to `relocate_max` times per plant the arm goes to its travel pose and the UGV shifts
+    /// along the row. A marker the sweep did not see (leaves of its own plant in front of the
+    /// board) is looked for again with the board at `relocate_unseen_x_m` in `{B}` (from its
+    /// last detection on the way; without one: `-relocate_step_m`, then `+2 relocate_step_m`).
+    /// A marker seen but whose closer view is out of reach or hidden (`seen`; its latest
+    /// sighting `target_seen`) is brought to `relocate_marker_x_m` and the closer view is
+    /// planned from its dead-reckoned pose without a new sweep. Each attempt is recorded (`Note::Relocate`);
+    /// when they are spent the plant fails with `status` / `note`.
+    fn relocate_or_fail(
+        &mut self,
+        now: Duration,
+        io: &mut Io,
+        seen: bool,
+        status: PlantStatus,
+        note: Note,
+    ) {
+        let max = self.p.relocate_max;
+        let step = self.p.relocate_step_m;
+        let odom = self.odom_m();
+        let known_x = self
+            .target_seen
+            .map(|(t_b_m, odom_then)| t_b_m.translation.x - (odom - odom_then));
+        let seen = if seen { self.target_seen } else { None };
+        let Some(c) = &mut self.cur else {
+            self.fail_plant(now, io, status, note);
+            return;
+        };
+        if c.relocations >= max {
+            self.fail_plant(now, io, status, note);
+            return;
+        }
+        c.relocations += 1;
+        let attempt = c.relocations;
+        let shift = match (seen, known_x) {
+            (Some(_), Some(x)) => x - self.p.relocate_marker_x_m,
+            (None, Some(x)) if (x - self.p.relocate_unseen_x_m).abs() > 0.02 => {
+                x - self.p.relocate_unseen_x_m
+            }
+            _ if attempt == 1 => -step,
+            _ => 2.0 * step,
+        };
+        self.reloc_marker = seen;
+        self.q_found = None; // the UGV moves
+        self.avg_at_sweep_pose = false;
+        self.pending_shift_m = shift;
+        self.counters.relocations += 1;
+        let q = self.p.q_travel;
+        if self.command_move(now, io, q, self.p.move_speed_frac) {
+            self.enter(
+                now,
+                io,
+                Phase::Relocate,
+                Note::Relocate {
+                    attempt,
+                    shift_m: shift,
+                },
+            );
         }
     }
 
@@ -1228,23 +1430,28 @@ impl Mission {
             self.fail_plant(now, io, PlantStatus::NoMarker, Note::None);
             return;
         };
-        let Some(c) = self.cur else { return };
         // Eq 6.2 – 6.4.
         let t_b_m = self.camera_pose(&self.q_at(stamp)) * t_c_m;
+        self.emit(
+            io,
+            Telemetry::Marker {
+                t: stamp,
+                id: self.cur.map_or(0, |c| c.marker_id),
+                t_c_m: pose7(&t_c_m),
+                t_b_m: pose7(&t_b_m),
+            },
+        );
+        self.plan_closer_view_at(now, io, t_b_m);
+    }
+
+    /// Closer marker view (Eq 6.3) for a board at `t_b_m`, planned by the IK job.
+    fn plan_closer_view_at(&mut self, now: Duration, io: &mut Io, t_b_m: Isometry3<f64>) {
+        let Some(c) = self.cur else { return };
         let rot = rx(-std::f64::consts::FRAC_PI_2) * rx(self.p.closer_view_pitch_rad);
         let t_mp_cmv =
             Isometry3::from_parts(Translation3::new(0.0, -self.p.r_cmv_m, self.p.h_cmv_m), rot);
         let t_b_cmv = t_b_m * c.entry.t_m_mprime * t_mp_cmv;
         let seed = self.q_now();
-        self.emit(
-            io,
-            Telemetry::Marker {
-                t: stamp,
-                id: c.marker_id,
-                t_c_m: pose7(&t_c_m),
-                t_b_m: pose7(&t_b_m),
-            },
-        );
         if self.submit(
             now,
             io,
@@ -1259,7 +1466,20 @@ impl Mission {
 
     fn on_averaging(&mut self, now: Duration, io: &mut Io) {
         if now > self.avg_started + self.p.averaging_timeout {
-            self.fail_plant(now, io, PlantStatus::NoMarker, Note::AveragingTimeout);
+            if !self.avg_at_sweep_pose {
+                if let Some(q) = self.q_found {
+                    // Closer view hidden (a leaf between it and the board): average from the
+                    // pose that found the board (further away, so noisier; the std gate holds).
+                    self.avg_at_sweep_pose = true;
+                    self.note(now, io, Note::AveragingTimeout);
+                    if self.command_move(now, io, q, self.p.move_speed_frac) {
+                        self.enter(now, io, Phase::ToCloserView, Note::AverageAtSweepPose);
+                    }
+                    return;
+                }
+            }
+            // The board is hidden from the closer view: plan it from another UGV position.
+            self.relocate_or_fail(now, io, true, PlantStatus::NoMarker, Note::AveragingTimeout);
             return;
         }
         if !self.poll_detector(now, io) {
@@ -1309,11 +1529,54 @@ impl Mission {
         // Eq 6.7 – 6.8 (the arm is still: q_still = current joints).
         let t_b_p = self.camera_pose(&self.q_now()) * m.t_c_mavg * c.entry.t_m_p;
         if let Some(cp) = &mut self.cur {
-            cp.t_b_p = Some(t_b_p);
             cp.std_m = m.std_m;
             cp.samples = m.n as u16;
+        }
+        let off = t_b_p.translation.x - self.p.relocate_marker_x_m;
+        if off.abs() > self.p.relocate_plant_tolerance_m
+            && c.relocations < self.p.relocate_max
+            && self.reloc_plant.is_none()
+        {
+            // Localized, but too far along the row for the head-on viewpoints: shift the UGV
+            // and carry the averaged pose over on odometry.
+            self.reloc_plant = Some((t_b_p, self.odom_m()));
+            if let Some(cp) = &mut self.cur {
+                cp.relocations += 1;
+            }
+            self.pending_shift_m = off;
+            self.counters.relocations += 1;
+            let q = self.p.q_travel;
+            if self.command_move(now, io, q, self.p.move_speed_frac) {
+                self.enter(
+                    now,
+                    io,
+                    Phase::Relocate,
+                    Note::Relocate {
+                        attempt: c.relocations + 1,
+                        shift_m: off,
+                    },
+                );
+            }
+            return;
+        }
+        self.begin_plant(now, io, t_b_p, m.std_m, m.n as u16);
+    }
+
+    /// Plant pose known (§3.13 step 7): record it and start the plant workspace.
+    fn begin_plant(
+        &mut self,
+        now: Duration,
+        io: &mut Io,
+        t_b_p: Isometry3<f64>,
+        std_m: [f64; 3],
+        samples: u16,
+    ) {
+        let Some(c) = self.cur else { return };
+        if let Some(cp) = &mut self.cur {
+            cp.t_b_p = Some(t_b_p);
             cp.workspace = true;
         }
+        let m = (std_m, samples);
         self.emit(
             io,
             Telemetry::PlantPose {
@@ -1321,8 +1584,8 @@ impl Mission {
                 plant: c.idx,
                 marker_id: c.marker_id,
                 t_b_p: pose7(&t_b_p),
-                std_m: m.std_m,
-                samples: m.n as u16,
+                std_m: m.0,
+                samples: m.1,
             },
         );
         if self.submit(

@@ -65,6 +65,13 @@ pub struct MissionParams {
     pub row_length_m: f64,
     /// The UGV stops when the detected marker is this far ahead of the base along x of `{B}`.
     pub stop_x_offset_m: f64,
+    /// Re-localization (`[mission] relocate_*`): attempts per plant, shift step, marker goal x.
+    pub relocate_max: u8,
+    pub relocate_step_m: f64,
+    pub relocate_marker_x_m: f64,
+    pub relocate_unseen_x_m: f64,
+    pub relocate_plant_tolerance_m: f64,
+    pub search_gap_m: f64,
     /// 0 = whole row.
     pub max_plants: u32,
     pub max_duration: Option<Duration>,

@@ -46,6 +46,8 @@ pub enum Phase {
     Report,
     /// §2 step 9: arm back to the travel pose.
     ToTravel,
+    /// Re-localization: arm to the travel pose, then a short UGV shift and a new sweep.
+    Relocate,
     /// End of row reached: UGV stopped.
     EndOfRow,
     /// Zero UGV motion + arm StopAndClear after a violation / fault.
@@ -88,7 +90,7 @@ impl Phase {
         match self {
             DriveRow | StopUgv => PhaseGroup::Drive,
             ToQinit | Sweep | SweepStopping | PlanCloserView | ToCloserView | Averaging
-            | BeginPlant => PhaseGroup::Localization,
+            | BeginPlant | Relocate => PhaseGroup::Localization,
             Stage1Plan | Stage1Move | Stage1Capture | Stage1Merge => PhaseGroup::Stage1,
             Occlusion | Stage2Rank | Stage2Move | Stage2Capture | Stage2Merge => PhaseGroup::Stage2,
             Segment => PhaseGroup::Segmentation,
@@ -128,6 +130,7 @@ impl Phase {
             ApproachRetreat => "approach_retreat",
             Report => "report",
             ToTravel => "to_travel",
+            Relocate => "relocate",
             EndOfRow => "end_of_row",
             SafeStop => "safe_stop",
             Done => "done",

@@ -184,7 +184,7 @@ pub fn build(
     rec.marker_id = w.marker_id;
     rec.stage1_heights_m = w.heights.to_vec();
     rec.head_on_h_m = w.head_on_h.clone();
-    rec.height_m = planner::plant::plant_height_m(w.global);
+    rec.height_m = planner::plant::plant_height_above_root_m(w.global);
     rec.rounds = w.rounds.to_vec();
     rec.views = w.views.to_vec();
     rec.n_global = w.global.len();

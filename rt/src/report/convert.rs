@@ -17,6 +17,7 @@ impl From<PlantStatus> for PlantOutcome {
             PlantStatus::PlannerBudget => PlantOutcome::PlannerBudget,
             PlantStatus::DriverFault => PlantOutcome::DriverFault,
             PlantStatus::Aborted => PlantOutcome::Aborted,
+            PlantStatus::NotSeen => PlantOutcome::NotSeen,
         }
     }
 }

@@ -27,6 +27,8 @@ pub enum PlantOutcome {
     DriverFault,
     /// The mission ended (time limit / end-mission policy) while the plant was in progress.
     Aborted,
+    /// Registered, but its board was never detected on the drive along the row.
+    NotSeen,
 }
 
 impl PlantOutcome {
@@ -41,6 +43,7 @@ impl PlantOutcome {
             PlantOutcome::PlannerBudget => "planner_budget",
             PlantOutcome::DriverFault => "driver_fault",
             PlantOutcome::Aborted => "aborted",
+            PlantOutcome::NotSeen => "not_seen",
         }
     }
 }

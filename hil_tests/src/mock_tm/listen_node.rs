@@ -6,7 +6,10 @@
 //! Faults: stall / delay hold every frame back; disconnect closes the connection (refused
 //! during a window); drop, ERROR, CPERR and corruption act on `$TMSCT` frames only, so a
 //! scenario can aim them at motion scripts while the driver polls tags. A dropped reply still
-//! executes the script (the nasty case for duplicate motion).
+//! executes the script (the nasty case for duplicate motion), so does a corrupted / truncated
+//! one (truncated: the connection is closed after the stump); ERROR and CPERR faults do not.
+//! Every executed PTP is counted per script id and per QueueTag (`TmShared::motions_by_*`), so
+//! a test can assert each motion ran exactly once.
 
 use super::arm_model::QueueItem;
 use super::script::{parse_script, Statement};
@@ -159,6 +162,8 @@ fn run_script(
         Ok(stmts) => {
             if allow_exec {
                 let script_id: u32 = id.trim().parse().unwrap_or(0);
+                let mut ptps = 0u32;
+                let mut tags: Vec<u32> = Vec::new();
                 for st in stmts {
                     match st {
                         Statement::Ptp {
@@ -168,6 +173,7 @@ fn run_script(
                             ..
                         } => {
                             ctx.stats.ptp_queued.inc();
+                            ptps += 1;
                             g.arm.enqueue(QueueItem::Ptp {
                                 target_rad: joints_deg.map(f64::to_radians),
                                 speed_frac: speed_pct / 100.0,
@@ -175,7 +181,10 @@ fn run_script(
                                 script_id,
                             });
                         }
-                        Statement::QueueTag { tag, .. } => g.arm.enqueue(QueueItem::Tag(tag)),
+                        Statement::QueueTag { tag, .. } => {
+                            tags.push(tag);
+                            g.arm.enqueue(QueueItem::Tag(tag))
+                        }
                         Statement::StopAndClearBuffer => {
                             ctx.stats.stop_and_clear.inc();
                             g.arm.stop_and_clear();
@@ -189,6 +198,12 @@ fn run_script(
                             g.arm.resume();
                         }
                         Statement::ScriptExit => g.in_listen_node = false,
+                    }
+                }
+                if ptps > 0 {
+                    *g.motions_by_script.entry(script_id).or_insert(0) += ptps;
+                    for t in tags {
+                        *g.motions_by_tag.entry(t).or_insert(0) += ptps;
                     }
                 }
             }

@@ -19,6 +19,7 @@ use hal::tm::registers::StatusBlock;
 use hal::Joints;
 use nalgebra::{Isometry3, Translation3};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -124,6 +125,10 @@ pub(crate) struct TmShared {
     /// Coils 7104, 7105.
     pub coils: [bool; 2],
     pub scripts: Vec<ScriptRecord>,
+    /// PTP motions queued, per `$TMSCT` script id (a duplicate shows as a count > 1).
+    pub motions_by_script: BTreeMap<u32, u32>,
+    /// PTP motions queued by scripts carrying `QueueTag(tag)`, per tag.
+    pub motions_by_tag: BTreeMap<u32, u32>,
 }
 
 fn status_of(kin: &Tm5Kinematics, tool: &Isometry3<f64>, q: &Joints) -> StatusBlock {
@@ -220,6 +225,8 @@ impl MockTm {
             error_now: false,
             coils: [false; 2],
             scripts: Vec::new(),
+            motions_by_script: BTreeMap::new(),
+            motions_by_tag: BTreeMap::new(),
         }));
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -345,6 +352,21 @@ impl MockTmHandle {
     /// Every motion the arm started, in order.
     pub fn motions(&self) -> Vec<MotionRecord> {
         self.lock().arm.motions().to_vec()
+    }
+    /// PTP motions queued per `$TMSCT` script id (only executed scripts appear).
+    pub fn motions_by_script(&self) -> BTreeMap<u32, u32> {
+        self.lock().motions_by_script.clone()
+    }
+    /// PTP motions queued per `QueueTag` of their script (only executed scripts appear).
+    pub fn motions_by_tag(&self) -> BTreeMap<u32, u32> {
+        self.lock().motions_by_tag.clone()
+    }
+    /// Script ids and tags whose motion was queued more than once (empty = no duplicate).
+    pub fn duplicated_motions(&self) -> Vec<(&'static str, u32, u32)> {
+        let g = self.lock();
+        let by_id = g.motions_by_script.iter().map(|(k, v)| ("script", *k, *v));
+        let by_tag = g.motions_by_tag.iter().map(|(k, v)| ("tag", *k, *v));
+        by_id.chain(by_tag).filter(|(_, _, n)| *n > 1).collect()
     }
     /// Every `$TMSCT` received, in order.
     pub fn scripts(&self) -> Vec<ScriptRecord> {

@@ -3,7 +3,7 @@
 
 use hal::tm::listen_node::{self as ln, FrameDecoder};
 use hal::tm::registers::{self as reg, StatusBlock};
-use hal::tm::{Tm5Config, Tm5Driver};
+use hal::tm::{Tm5Config, Tm5Driver, TmCommandError};
 use hal::traits::DeviceError;
 use hal::{Arm, ArmCommand, RealClock};
 use std::io::{Read, Write};
@@ -103,7 +103,20 @@ fn block_with_joints(j: [f32; 6]) -> StatusBlock {
 #[derive(Default)]
 struct LnState {
     scripts: Vec<String>,
+    /// When each script arrived (index as `scripts`, not cleared with it).
+    script_times: Vec<(Instant, String)>,
     tags_done: Vec<u32>,
+    /// Tags of executed scripts (TMSTA 01 answers `none` for the others).
+    tags_queued: Vec<u32>,
+    /// Reply CPERR 04 to the next n scripts (packet rejected, not executed).
+    cperr_n: u32,
+    /// Hold script replies this long; bytes that arrive meanwhile are counted in `early_bytes`.
+    reply_delay_ms: u64,
+    /// Bytes the driver wrote while a script reply was held back.
+    early_bytes: usize,
+    /// Execute the next script, then drop the connection without replying.
+    hang_up_after_exec: bool,
+    sta_queries: u32,
     /// Send a frame with a wrong checksum before every reply.
     corrupt: bool,
     /// Reply CPERR 04 instead of OK.
@@ -146,6 +159,16 @@ fn serve_ln(mut s: TcpStream, st: Arc<Mutex<LnState>>) {
         for b in &buf[..n] {
             let Some(Ok(f)) = dec.push(*b) else { continue };
             let data = f.data_str().unwrap().to_string();
+            let delay = st.lock().unwrap().reply_delay_ms;
+            if f.header.as_str() == "TMSCT" && delay > 0 {
+                // Hold the reply; anything the driver writes meanwhile breaks reply attribution.
+                std::thread::sleep(Duration::from_millis(delay));
+                let mut probe = [0u8; 256];
+                s.set_nonblocking(true).unwrap();
+                let early = s.read(&mut probe).unwrap_or(0);
+                s.set_nonblocking(false).unwrap();
+                st.lock().unwrap().early_bytes += early;
+            }
             let mut g = st.lock().unwrap();
             if g.corrupt {
                 let _ = s.write_all(b"$TMSCT,4,1,OK,*00\r\n");
@@ -158,7 +181,26 @@ fn serve_ln(mut s: TcpStream, st: Arc<Mutex<LnState>>) {
                     }
                     let (id, script) = data.split_once(',').unwrap();
                     g.scripts.push(script.to_string());
-                    if g.cperr {
+                    g.script_times.push((Instant::now(), script.to_string()));
+                    let rejected = g.cperr || g.cperr_n > 0;
+                    if !rejected && !g.fail && !script.contains("FAIL") {
+                        if let Some(t) = script
+                            .split("QueueTag(")
+                            .nth(1)
+                            .and_then(|r| r.split(',').next())
+                            .and_then(|t| t.parse().ok())
+                        {
+                            g.tags_queued.push(t);
+                        }
+                    }
+                    if g.hang_up_after_exec {
+                        g.hang_up_after_exec = false;
+                        return;
+                    }
+                    if g.cperr_n > 0 {
+                        g.cperr_n -= 1;
+                        let _ = send(&mut s, "CPERR", "04");
+                    } else if g.cperr {
                         let _ = send(&mut s, "CPERR", "04");
                     } else if g.fail || script.contains("FAIL") {
                         let _ = send(&mut s, "TMSCT", &format!("{id},ERROR;1"));
@@ -170,9 +212,16 @@ fn serve_ln(mut s: TcpStream, st: Arc<Mutex<LnState>>) {
                     let _ = send(&mut s, "TMSTA", "00,true,Listen1");
                 }
                 "TMSTA" => {
+                    g.sta_queries += 1;
                     let tag: u32 = data.split(',').nth(1).unwrap().parse().unwrap();
-                    let done = g.tags_done.contains(&tag);
-                    let _ = send(&mut s, "TMSTA", &format!("01,{tag:02},{done}"));
+                    let st = if g.tags_done.contains(&tag) {
+                        "true"
+                    } else if g.tags_queued.contains(&tag) {
+                        "false"
+                    } else {
+                        "none"
+                    };
+                    let _ = send(&mut s, "TMSTA", &format!("01,{tag:02},{st}"));
                 }
                 _ => {}
             }
@@ -226,7 +275,15 @@ fn config_validation_names_the_key() {
         ..Default::default()
     };
     assert_eq!(c.validate().unwrap_err().key, "modbus_addr");
+    let c = Tm5Config {
+        listen_retry_max: 21,
+        ..Default::default()
+    };
+    let e = c.validate().unwrap_err();
+    assert_eq!((e.key, e.rule), ("listen_retry_max", "must be in 0..=20"));
+    assert!(e.to_string().contains("listen_retry_max = 21"), "{e}");
     assert!(Tm5Config::default().validate().is_ok());
+    assert_eq!(Tm5Config::default().listen_retry_max, 2);
     let toml_txt = "modbus_addr = \"10.0.0.5:502\"\nunit_id = 2\npoll_hz = 25.0\n";
     let c: Tm5Config = toml::from_str(toml_txt).unwrap();
     assert_eq!((c.unit_id, c.poll_hz, c.accel_ms), (2, 25.0, 200));
@@ -409,32 +466,51 @@ fn listen_node_motion_tags_errors_and_reconnect() {
     );
     assert!(wait_for(|| drv.status().unwrap().pending_tags == 0));
 
-    // Corrupt checksum and CPERR: counted, connection kept.
+    // Corrupt checksum and CPERR on every script: each CPERR (packet rejected, nothing queued)
+    // is answered by a resend of the same script, `listen_retry_max` (2) times; then the command
+    // fails with a typed error. Counted; the connection is kept.
     {
         let mut g = lns.lock().unwrap();
         g.corrupt = true;
         g.cperr = true;
+        g.scripts.clear();
     }
     drv.command(ArmCommand::Pause).unwrap();
     assert!(
-        wait_for(|| drv.stats().ln_cperr == 1 && drv.stats().ln_bad_frames >= 1),
+        wait_for(|| drv.stats().ln_retries_exhausted == 1),
         "{:?}",
         drv.stats()
     );
-    assert_eq!(drv.status().unwrap().last_cperr, Some(ln::CpErr::Data));
-    // The script never got a TMSCT reply: a timeout is counted after script_reply_timeout_ms.
+    let st = drv.stats();
+    assert_eq!((st.ln_cperr, st.ln_resends), (3, 2), "{st:?}");
+    assert!(st.ln_bad_frames >= 1, "{st:?}");
+    assert_eq!(st.ln_commands_failed, 2, "the ERROR above and this one");
+    assert_eq!(lns.lock().unwrap().scripts, ["Pause()"; 3]);
+    let status = drv.status().unwrap();
+    assert_eq!(status.last_cperr, Some(ln::CpErr::Data));
     assert!(
-        wait_for(|| drv.stats().ln_timeouts >= 1),
+        matches!(
+            status.last_failure,
+            Some(TmCommandError::RetriesExhausted {
+                tag: 0,
+                attempts: 3,
+                last_cperr: Some(ln::CpErr::Data),
+                ..
+            })
+        ),
         "{:?}",
-        drv.stats()
+        status.last_failure
     );
+    assert_eq!(st.ln_disconnects, 0, "CPERR keeps the connection");
     {
         let mut g = lns.lock().unwrap();
         g.corrupt = false;
         g.cperr = false;
         g.hang_up = true;
+        g.scripts.clear();
     }
-    // Peer hangs up: the driver notices, refuses commands while down, reconnects.
+    // Peer hangs up on a script (not executed): the driver notices, refuses commands while
+    // down, reconnects and resends the untagged (idempotent) script there.
     drv.command(ArmCommand::Resume).unwrap();
     assert!(
         wait_for(|| lns.lock().unwrap().connections >= 2),
@@ -442,6 +518,8 @@ fn listen_node_motion_tags_errors_and_reconnect() {
     );
     assert!(wait_for(|| drv.status().unwrap().listen_connected));
     assert!(drv.stats().ln_disconnects >= 1);
+    assert!(wait_for(|| lns.lock().unwrap().scripts == ["Resume()"]));
+    assert_eq!(drv.stats().ln_resends, 3);
     drv.command(ArmCommand::Pause).unwrap();
     assert!(wait_for(|| lns
         .lock()
@@ -483,4 +561,164 @@ fn command_refused_while_listen_node_down() {
     assert_eq!(r, Err(DeviceError::NotConnected("listen node")));
     assert!(wait_for(|| drv.stats().ln_connect_failures >= 1));
     assert!(drv.stats().commands_refused >= 1);
+}
+
+fn move_to(j1_deg: f64, tag: u32) -> ArmCommand {
+    ArmCommand::MoveJoints {
+        target_rad: [j1_deg.to_radians(), 0.0, 0.0, 0.0, 0.0, 0.0],
+        speed_frac: 1.0,
+        tag,
+    }
+}
+
+/// How many scripts carrying `QueueTag(tag,..)` the peer received.
+fn sent_with_tag(lns: &Mutex<LnState>, tag: u32) -> usize {
+    let needle = format!("QueueTag({tag},");
+    lns.lock()
+        .unwrap()
+        .script_times
+        .iter()
+        .filter(|(_, s)| s.contains(&needle))
+        .count()
+}
+
+/// Issue 7 scenario 6, byte-exact: tag polls are held while a script awaits its reply; CPERR
+/// -> the same script resent once; ERROR -> never resent, typed failure; connection dropped
+/// after the script ran -> verified with TMSTA 01 (queued) and not resent; dropped before it
+/// ran -> TMSTA 01 says `none` -> resent once.
+#[test]
+fn listen_node_retry_policy_holds_polls_and_never_duplicates() {
+    let lns = Arc::new(Mutex::new(LnState::default()));
+    let laddr = ln_peer(lns.clone());
+    let maddr = modbus_peer(mb_state([0.0; 6]));
+    let mut drv = Tm5Driver::start(cfg(maddr, Some(laddr)), Arc::new(RealClock::new())).unwrap();
+    assert!(wait_for(|| drv.status().is_some_and(|s| s
+        .listen_connected
+        && s.in_listen_node == Some(true))));
+
+    // Tag 1 stays pending, so the driver polls it every 10 ms...
+    drv.command(move_to(5.0, 1)).unwrap();
+    assert!(wait_for(|| drv.stats().ln_scripts_ok == 1));
+    let q0 = lns.lock().unwrap().sta_queries;
+    assert!(
+        wait_for(|| lns.lock().unwrap().sta_queries >= q0 + 3),
+        "tag polls flow"
+    );
+    // ...but not while the next script's reply is held back (150 ms).
+    lns.lock().unwrap().reply_delay_ms = 150;
+    drv.command(move_to(6.0, 2)).unwrap();
+    assert!(wait_for(|| drv.stats().ln_scripts_ok == 2));
+    lns.lock().unwrap().reply_delay_ms = 0;
+    assert_eq!(
+        lns.lock().unwrap().early_bytes,
+        0,
+        "nothing written while a script awaited its reply"
+    );
+    let q1 = lns.lock().unwrap().sta_queries;
+    assert!(
+        wait_for(|| lns.lock().unwrap().sta_queries >= q1 + 3),
+        "polls resume"
+    );
+    lns.lock().unwrap().tags_done.extend([1, 2]);
+    assert!(wait_for(|| drv
+        .state()
+        .is_some_and(|s| s.completed_tag == 2)));
+
+    // CPERR once: resent once (same script, same id), then accepted; executed once.
+    lns.lock().unwrap().cperr_n = 1;
+    drv.command(move_to(7.0, 3)).unwrap();
+    assert!(
+        wait_for(|| drv.stats().ln_scripts_ok == 3),
+        "{:?}",
+        drv.stats()
+    );
+    assert_eq!(sent_with_tag(&lns, 3), 2);
+    assert_eq!(
+        lns.lock()
+            .unwrap()
+            .tags_queued
+            .iter()
+            .filter(|t| **t == 3)
+            .count(),
+        1
+    );
+    let resend_ms = {
+        let g = lns.lock().unwrap();
+        let t: Vec<Instant> = g
+            .script_times
+            .iter()
+            .filter(|(_, s)| s.contains("QueueTag(3,"))
+            .map(|(t, _)| *t)
+            .collect();
+        (t[1] - t[0]).as_secs_f64() * 1e3
+    };
+    println!("CPERR -> resend at the peer after {resend_ms:.2} ms");
+    let st = drv.stats();
+    assert_eq!(
+        (st.ln_cperr, st.ln_resends, st.ln_retries_exhausted),
+        (1, 1, 0)
+    );
+    lns.lock().unwrap().tags_done.push(3);
+    assert!(wait_for(|| drv
+        .state()
+        .is_some_and(|s| s.completed_tag == 3)));
+
+    // ERROR: rejected, never resent, typed failure, tag dropped.
+    lns.lock().unwrap().fail = true;
+    drv.command(move_to(8.0, 4)).unwrap();
+    assert!(wait_for(|| drv.stats().ln_script_errors == 1));
+    lns.lock().unwrap().fail = false;
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(sent_with_tag(&lns, 4), 1, "ERROR is not resent");
+    let status = drv.status().unwrap();
+    assert_eq!(
+        status.last_failure,
+        Some(TmCommandError::Rejected {
+            id: 4,
+            tag: 4,
+            line: Some(1)
+        })
+    );
+    assert_eq!(status.pending_tags, 0);
+    assert_eq!(drv.stats().ln_resends, 1);
+
+    // Dropped after the script ran (no reply): after the reconnect TMSTA 01,5 says queued ->
+    // not resent; the tag completes normally.
+    lns.lock().unwrap().hang_up_after_exec = true;
+    drv.command(move_to(9.0, 5)).unwrap();
+    assert!(
+        wait_for(|| drv.stats().ln_verified_queued == 1),
+        "{:?}",
+        drv.stats()
+    );
+    assert_eq!(sent_with_tag(&lns, 5), 1, "executed script not resent");
+    assert_eq!(drv.stats().ln_disconnects, 1);
+    lns.lock().unwrap().tags_done.push(5);
+    assert!(wait_for(|| drv
+        .state()
+        .is_some_and(|s| s.completed_tag == 5)));
+    assert_eq!(drv.stats().ln_resends, 1);
+
+    // Dropped before it ran: TMSTA 01,6 says `none` -> resent once on the new connection.
+    lns.lock().unwrap().hang_up = true;
+    drv.command(move_to(10.0, 6)).unwrap();
+    assert!(
+        wait_for(|| sent_with_tag(&lns, 6) == 1 && drv.stats().ln_resends == 2),
+        "{:?}",
+        drv.stats()
+    );
+    assert!(wait_for(|| drv.stats().ln_scripts_ok == 4));
+    assert_eq!(
+        lns.lock()
+            .unwrap()
+            .tags_queued
+            .iter()
+            .filter(|t| **t == 6)
+            .count(),
+        1
+    );
+    let st = drv.stats();
+    assert_eq!(st.ln_verify_queries, 2, "{st:?}");
+    assert_eq!(st.ln_disconnects, 2);
+    println!("retry policy counters: {st:?}");
 }

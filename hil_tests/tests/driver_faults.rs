@@ -362,19 +362,42 @@ fn move_cmd(j1_deg: f64, tag: u32) -> ArmCommand {
     }
 }
 
-/// Scenario 6: Listen Node ERROR / CPERR replies and a dropped reply / dropped connection
-/// mid-motion: counted and visible, nothing executed twice.
-#[test]
-fn s6_listen_node_error_cperr_drop_no_duplicate_motion() {
+fn ln_rig(retry_max: u32) -> LoopbackRig {
     let opts = LoopbackOptions {
         tm_driver: hal::tm::Tm5Config {
             script_reply_timeout_ms: 300,
+            listen_retry_max: retry_max,
             ..Default::default()
         },
         ..Default::default()
     };
-    let (mut r, _clock) = rig(opts);
-    // ERROR: not executed, typed and counted, the tag is dropped.
+    rig(opts).0
+}
+
+/// Waits until tag `tag` completed at the driver.
+fn wait_tag(r: &LoopbackRig, tag: u32, within: Duration) -> bool {
+    wait_for(within, || {
+        r.arm.state().filter(|s| s.completed_tag >= tag).map(|_| ())
+    })
+    .is_some()
+}
+
+/// When the mock received the scripts carrying `QueueTag(tag,..)` (and how it answered them).
+fn scripts_with_tag(r: &LoopbackRig, tag: u32) -> Vec<hil_tests::mock_tm::ScriptRecord> {
+    let needle = format!("QueueTag({tag},");
+    r.mock_tm
+        .scripts()
+        .into_iter()
+        .filter(|s| s.script.contains(&needle))
+        .collect()
+}
+
+/// Scenario 6: Listen Node ERROR / CPERR replies and a dropped reply / dropped connection
+/// mid-motion: counted and visible, CPERR resent, every motion executed exactly once.
+#[test]
+fn s6_listen_node_error_cperr_drop_no_duplicate_motion() {
+    let mut r = ln_rig(2);
+    // ERROR: not executed, never resent, typed and counted, the tag is dropped.
     r.mock_tm.inject(FaultEvent::at(0, Fault::ListenNodeError));
     let t = Instant::now();
     r.arm.command(move_cmd(10.0, 1)).unwrap();
@@ -386,25 +409,62 @@ fn s6_listen_node_error_cperr_drop_no_duplicate_motion() {
     .expect("ERROR reply seen");
     println!("s6: ERROR reply visible after {:.1} ms", ms(t.elapsed()));
     assert_eq!(st.pending_tags, 0, "rejected move's tag dropped");
-    assert_eq!(r.arm.stats().ln_script_errors, 1);
+    assert!(
+        matches!(
+            st.last_failure,
+            Some(hal::tm::TmCommandError::Rejected { tag: 1, .. })
+        ),
+        "{:?}",
+        st.last_failure
+    );
+    std::thread::sleep(Duration::from_millis(100));
+    let s = r.arm.stats();
+    assert_eq!(
+        (s.ln_script_errors, s.ln_commands_failed, s.ln_resends),
+        (1, 1, 0)
+    );
+    assert_eq!(scripts_with_tag(&r, 1).len(), 1, "ERROR is not resent");
     assert!(r.mock_tm.motions().is_empty());
 
-    // CPERR: not executed, counted, code visible.
+    // CPERR once (packet rejected, nothing queued): the same script is resent once and the
+    // motion runs exactly once.
     r.mock_tm
         .inject(FaultEvent::at(0, Fault::ListenNodeCperr { code: 0x04 }));
     let t = Instant::now();
     r.arm.command(move_cmd(10.0, 2)).unwrap();
-    let st = wait_for(Duration::from_secs(1), || {
-        r.arm.status().filter(|s| s.last_cperr.is_some())
-    })
-    .expect("CPERR seen");
-    println!("s6: CPERR 04 visible after {:.1} ms", ms(t.elapsed()));
-    assert_eq!(st.last_cperr.map(|c| c.code()), Some(0x04));
-    assert_eq!(r.arm.stats().ln_cperr, 1);
-    assert!(r.mock_tm.motions().is_empty());
+    assert!(
+        wait_tag(&r, 2, Duration::from_secs(2)),
+        "tag 2 completed after the resend"
+    );
+    println!(
+        "s6: CPERR 04 -> resent -> tag 2 done after {:.1} ms",
+        ms(t.elapsed())
+    );
+    let sc = scripts_with_tag(&r, 2);
+    assert_eq!(sc.len(), 2, "sent, then resent once: {sc:?}");
+    assert_eq!(
+        sc[0].outcome,
+        hil_tests::mock_tm::ScriptOutcome::Cperr(0x04)
+    );
+    assert_eq!(sc[1].outcome, hil_tests::mock_tm::ScriptOutcome::Ok);
+    assert_eq!(sc[0].id, sc[1].id, "same script id");
+    println!(
+        "s6: resend reached the mock {:.2} ms after the CPERR'd packet",
+        ms(sc[1].t - sc[0].t)
+    );
+    let s = r.arm.stats();
+    assert_eq!(
+        (s.ln_cperr, s.ln_resends, s.ln_retries_exhausted),
+        (1, 1, 0)
+    );
+    assert_eq!(
+        r.arm.status().unwrap().last_cperr.map(|c| c.code()),
+        Some(0x04)
+    );
+    assert_eq!(r.mock_tm.motions_by_tag().get(&2), Some(&1));
 
-    // Dropped reply: the script ran once at the TM, the driver times out the reply but never
-    // re-sends; the tag still completes (queried via TMSTA 01).
+    // Dropped reply: the script ran once at the TM; the driver times the reply out, asks
+    // TMSTA 01 on the same connection (queued) and never resends; the tag completes.
     r.mock_tm.inject(FaultEvent::at(
         0,
         Fault::Drop {
@@ -413,22 +473,19 @@ fn s6_listen_node_error_cperr_drop_no_duplicate_motion() {
     ));
     let sent_before = r.arm.stats().ln_scripts_sent;
     r.arm.command(move_cmd(20.0, 3)).unwrap();
-    let done = wait_for(Duration::from_secs(2), || {
-        r.arm.state().filter(|s| s.completed_tag >= 3)
-    });
-    assert!(done.is_some(), "tag 3 completed despite the lost reply");
-    wait_for(Duration::from_secs(1), || {
-        (r.arm.stats().ln_timeouts >= 1).then_some(())
-    })
-    .expect("lost reply counted as a timeout");
-    assert_eq!(
-        r.arm.stats().ln_scripts_sent,
-        sent_before + 1,
-        "never re-sent"
+    assert!(
+        wait_tag(&r, 3, Duration::from_secs(2)),
+        "tag 3 completed despite the lost reply"
     );
-    assert_eq!(r.mock_tm.motions().len(), 1, "executed exactly once");
+    wait_for(Duration::from_secs(1), || {
+        (r.arm.stats().ln_verified_queued >= 1).then_some(())
+    })
+    .expect("lost reply verified by TMSTA 01");
+    let s = r.arm.stats();
+    assert!(s.ln_timeouts >= 1, "{s:?}");
+    assert_eq!(s.ln_scripts_sent, sent_before + 1, "never re-sent");
 
-    // Connection dropped mid-motion: detected, reconnected, the motion is not repeated.
+    // Connection dropped mid-motion (on a tag poll): detected, reconnected, not repeated.
     r.arm.command(move_cmd(-40.0, 4)).unwrap();
     wait_for(Duration::from_millis(500), || {
         r.mock_tm.moving().then_some(())
@@ -459,26 +516,138 @@ fn s6_listen_node_error_cperr_drop_no_duplicate_motion() {
         "s6: Listen Node reconnected {:.1} ms after the loss",
         ms(back - lost)
     );
-    std::thread::sleep(Duration::from_millis(600)); // let the move finish at the TM
-    let motions = r.mock_tm.motions();
-    assert_eq!(motions.len(), 2, "no duplicated motion: {motions:?}");
-    assert!(motions.iter().all(|m| m.completed));
+    assert!(
+        wait_tag(&r, 4, Duration::from_secs(3)),
+        "tag 4 completed after the reconnect"
+    );
     assert_eq!(r.arm.stats().ln_disconnects, 1);
     // Mission continues: a new move after the reconnect completes.
     r.arm.command(move_cmd(0.0, 5)).unwrap();
-    let done = wait_for(Duration::from_secs(2), || {
-        r.arm.state().filter(|s| s.completed_tag >= 5)
-    });
-    assert!(done.is_some());
-    let scripts = r.mock_tm.scripts();
-    let mut ptp_ids: Vec<_> = scripts
-        .iter()
-        .filter(|s| s.script.starts_with("PTP"))
-        .map(|s| s.id.clone())
-        .collect();
-    let n = ptp_ids.len();
-    ptp_ids.dedup();
-    assert_eq!(ptp_ids.len(), n, "no script id sent twice");
+    assert!(wait_tag(&r, 5, Duration::from_secs(2)));
+    let motions = r.mock_tm.motions();
+    assert_eq!(motions.len(), 4, "tags 2-5 once each: {motions:?}");
+    assert!(motions.iter().all(|m| m.completed));
+    assert_eq!(
+        r.mock_tm.motions_by_tag().into_iter().collect::<Vec<_>>(),
+        vec![(2, 1), (3, 1), (4, 1), (5, 1)]
+    );
+    assert!(r.mock_tm.duplicated_motions().is_empty());
+}
+
+/// Scenario 6: CPERR on every attempt beyond `listen_retry_max`: resent exactly
+/// `listen_retry_max` times, then a typed error, counted; nothing executed; the next move works.
+#[test]
+fn s6b_listen_node_cperr_beyond_retry_cap_is_a_typed_error() {
+    let mut r = ln_rig(2);
+    r.mock_tm
+        .inject(FaultEvent::at(0, Fault::ListenNodeCperr { code: 0x02 }).times(3));
+    let t = Instant::now();
+    r.arm.command(move_cmd(15.0, 1)).unwrap();
+    let st = wait_for(Duration::from_secs(2), || {
+        r.arm.status().filter(|s| s.last_failure.is_some())
+    })
+    .expect("typed failure published");
+    println!("s6b: retries exhausted after {:.1} ms", ms(t.elapsed()));
+    assert_eq!(
+        st.last_failure,
+        Some(hal::tm::TmCommandError::RetriesExhausted {
+            id: 1,
+            tag: 1,
+            attempts: 3,
+            last_cperr: Some(hal::tm::listen_node::CpErr::Checksum),
+        })
+    );
+    assert_eq!(st.pending_tags, 0, "the failed move's tag is dropped");
+    let s = r.arm.stats();
+    assert_eq!(
+        (
+            s.ln_cperr,
+            s.ln_resends,
+            s.ln_retries_exhausted,
+            s.ln_commands_failed
+        ),
+        (3, 2, 1, 1),
+        "{s:?}"
+    );
+    assert_eq!(scripts_with_tag(&r, 1).len(), 3);
+    assert!(r.mock_tm.motions().is_empty(), "nothing executed");
+    // The connection is fine: the next move runs (once).
+    r.arm.command(move_cmd(5.0, 2)).unwrap();
+    assert!(wait_tag(&r, 2, Duration::from_secs(2)));
+    assert_eq!(r.mock_tm.motions().len(), 1);
+    assert!(r.mock_tm.duplicated_motions().is_empty());
+
+    // listen_retry_max = 0: no resend at all.
+    let mut r0 = ln_rig(0);
+    r0.mock_tm
+        .inject(FaultEvent::at(0, Fault::ListenNodeCperr { code: 0x04 }));
+    r0.arm.command(move_cmd(15.0, 1)).unwrap();
+    wait_for(Duration::from_secs(2), || {
+        r0.arm.status().and_then(|s| s.last_failure)
+    })
+    .expect("typed failure with retry 0");
+    assert_eq!(r0.arm.stats().ln_resends, 0);
+    assert_eq!(scripts_with_tag(&r0, 1).len(), 1);
+}
+
+/// Scenario 6: the connection drops while a motion script's reply is pending. Cut off after
+/// the script ran (reply truncated, then closed): after the reconnect TMSTA 01 says queued ->
+/// not resent. Cut before it ran: TMSTA 01 says `none` -> resent once. Each motion runs once.
+#[test]
+fn s6c_listen_node_connection_drop_mid_reply_no_duplicate() {
+    let mut r = ln_rig(2);
+    // Executed, reply cut mid-frame, connection closed.
+    r.mock_tm.inject(FaultEvent::at(
+        0,
+        Fault::Corrupt {
+            channel: Channel::ListenNode,
+            corruption: Corruption::Truncated,
+        },
+    ));
+    let t = Instant::now();
+    r.arm.command(move_cmd(25.0, 1)).unwrap();
+    let verified = wait_for(Duration::from_secs(3), || {
+        (r.arm.stats().ln_verified_queued == 1).then(Instant::now)
+    })
+    .expect("verified after the reconnect");
+    assert!(wait_tag(&r, 1, Duration::from_secs(3)), "tag 1 completed");
+    println!(
+        "s6c: cut mid-reply -> reconnect -> TMSTA 01 verified queued after {:.1} ms",
+        ms(verified - t)
+    );
+    let s = r.arm.stats();
+    assert_eq!((s.ln_disconnects, s.ln_resends), (1, 0), "{s:?}");
+    assert_eq!(scripts_with_tag(&r, 1).len(), 1, "not resent");
+
+    // Cut before the script ran (the mock closes on receiving it): resent after TMSTA 01 none.
+    r.mock_tm.inject(FaultEvent::at(
+        0,
+        Fault::Disconnect {
+            channel: Channel::ListenNode,
+        },
+    ));
+    let t = Instant::now();
+    r.arm.command(move_cmd(-25.0, 2)).unwrap();
+    assert!(
+        wait_tag(&r, 2, Duration::from_secs(3)),
+        "tag 2 completed after the resend"
+    );
+    println!(
+        "s6c: cut before exec -> reconnect -> TMSTA 01 none -> resent -> tag 2 done after {:.1} ms",
+        ms(t.elapsed())
+    );
+    let s = r.arm.stats();
+    assert_eq!(
+        (s.ln_disconnects, s.ln_resends, s.ln_verify_queries),
+        (2, 1, 2),
+        "{s:?}"
+    );
+    assert_eq!(
+        r.mock_tm.motions_by_tag().into_iter().collect::<Vec<_>>(),
+        vec![(1, 1), (2, 1)]
+    );
+    assert!(r.mock_tm.duplicated_motions().is_empty());
+    assert!(r.mock_tm.motions().iter().all(|m| m.completed));
 }
 
 /// Scenario 7: corrupt CAN traffic (wrong DLC, unknown ids, bad cannelloni version,

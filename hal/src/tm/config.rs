@@ -20,8 +20,12 @@ pub struct Tm5Config {
     pub connect_timeout_ms: u64,
     /// Modbus request / socket write timeout, ms.
     pub request_timeout_ms: u64,
-    /// Time allowed for a TMSCT reply, ms.
+    /// Time allowed for a TMSCT reply (and for a TMSTA reply), ms.
     pub script_reply_timeout_ms: u64,
+    /// Resends of one script the controller provably did not queue (CPERR reply, or `TMSTA 01`
+    /// says its tag is unknown after a lost reply); see [`super::driver`] for the policy.
+    /// 0 = never resend. At most [`LISTEN_RETRY_MAX_LIMIT`].
+    pub listen_retry_max: u32,
     /// Reconnect backoff: first delay and cap, ms (doubling).
     pub reconnect_min_ms: u64,
     pub reconnect_max_ms: u64,
@@ -51,6 +55,7 @@ impl Default for Tm5Config {
             connect_timeout_ms: 1000,
             request_timeout_ms: 200,
             script_reply_timeout_ms: 1000,
+            listen_retry_max: 2,
             reconnect_min_ms: 100,
             reconnect_max_ms: 5000,
             tag_poll_ms: 50,
@@ -63,6 +68,9 @@ impl Default for Tm5Config {
         }
     }
 }
+
+/// Largest accepted [`Tm5Config::listen_retry_max`].
+pub const LISTEN_RETRY_MAX_LIMIT: u32 = 20;
 
 /// A config value that cannot work.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -130,6 +138,13 @@ impl Tm5Config {
                 "blend_pct",
                 self.blend_pct.to_string(),
                 "must be <= 100",
+            ));
+        }
+        if self.listen_retry_max > LISTEN_RETRY_MAX_LIMIT {
+            return Err(err(
+                "listen_retry_max",
+                self.listen_retry_max.to_string(),
+                "must be in 0..=20",
             ));
         }
         if self.mailbox_capacity == 0 {

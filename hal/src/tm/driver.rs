@@ -8,10 +8,37 @@
 //!   timeouts, malformed replies and I/O errors drop it and reconnect with doubling backoff.
 //! - **Listen Node client** (TCP 5890): asks `TMSTA 00` on connect, turns mailbox commands into
 //!   `TMSCT` scripts (`PTP("JPP",..)` + `QueueTag(tag,0)`, `StopAndClearBuffer()`, `Pause()`,
-//!   `Resume()`), matches `TMSCT` replies by id (timeout counted), and tracks completion of
-//!   QueueTags from `TMSTA 01,tag,true` (queried every `tag_poll_ms` for the oldest pending tag;
-//!   unsolicited ones are accepted too; pending tags survive a reconnect and are queried again,
-//!   `none` drops them as lost). CPERR and ERROR replies are counted and kept.
+//!   `Resume()`), matches `TMSCT` replies by id, and tracks completion of QueueTags from
+//!   `TMSTA 01,tag,true` (queried every `tag_poll_ms` for the oldest pending tag; unsolicited
+//!   ones are accepted too; pending tags survive a reconnect and are queried again, `none`
+//!   drops them as lost, `ln_tags_lost`).
+//!
+//! # Listen Node retry policy (issue 7 scenario 6: no duplicated motion)
+//!
+//! A `CPERR` reply does not say which packet it refers to, so the client keeps the reply
+//! stream unambiguous: **one request at a time**. A script is written only when no other
+//! request (script, `TMSTA 00`, `TMSTA 01` tag poll) awaits its reply, and while a script awaits
+//! its reply nothing else is written — tag polls and queued commands are held. The controller
+//! answers the requests of one connection in order, so the next `TMSCT` / `CPERR` on the wire
+//! belongs to that script. The one exception is `StopAndClearBuffer()`: it never waits (a
+//! stop is not delayed behind a motion's reply); it supersedes the queued commands and the
+//! script on the wire (never resent or verified: the stop clears it anyway), and while a stop
+//! awaits its reply every `CPERR` is taken as the stop's (resending a stop is harmless).
+//!
+//! | fault while a script awaits its reply | reaction | counters |
+//! |---|---|---|
+//! | `CPERR` (packet rejected: nothing queued) | resend the same script (same id) at once, at most `listen_retry_max` times; then the command fails with [`TmCommandError::RetriesExhausted`] and its tag is dropped | `ln_cperr`, `ln_resends`, `ln_scripts_sent`; `ln_retries_exhausted`, `ln_commands_failed` |
+//! | `ID,ERROR;lines` (script rejected) | no resend; the command fails with [`TmCommandError::Rejected`], its tag is dropped | `ln_script_errors`, `ln_commands_failed` |
+//! | no reply within `script_reply_timeout_ms` | motion: verify on the same connection with `TMSTA 01,tag` (answered after the script was handled); untagged (stop / pause / resume, idempotent): resend, bounded | `ln_timeouts`, `ln_verify_queries` |
+//! | connection dropped / reply cut off | reconnect; a motion is **not** resent blindly: `TMSTA 01,tag` first; `true` / `false` (done / queued) → keep waiting for the tag; `none` → resend (bounded as above); an untagged script is resent (bounded) | `ln_disconnects`, `ln_verify_queries`, `ln_verified_queued`, `ln_resends` |
+//! | `CPERR` to a verification query | ask again (at most `listen_retry_max` times), then stop verifying and leave the tag to the tag polls (never resent) | `ln_cperr`, `ln_verify_abandoned` |
+//! | `TMSTA` reply missing for `script_reply_timeout_ms` | the reply order is no longer trusted: drop the connection, reconnect (and verify an open script there) | `ln_timeouts`, `ln_disconnects` |
+//!
+//! A motion is resent only on evidence that the controller did not queue it (CPERR, or its tag
+//! unknown), so it executes at most once. Residual risk: after a connection drop the old
+//! connection's unread bytes could in principle still be handled by the controller after the
+//! new connection's `TMSTA 01` query; the query is the best evidence available. Failures are
+//! published in [`TmStatus::last_failure`] (the mission sees a tag that never completes).
 //!
 //! The control thread only reads a lock-free latest-value cell and pushes into a bounded
 //! `ArrayQueue`; a lost connection never blocks it (commands are refused with
@@ -69,7 +96,8 @@ counters! {
     ln_connects,
     ln_connect_failures,
     ln_disconnects,
-    /// TMSCT replies not received in time / socket writes that timed out.
+    /// TMSCT / TMSTA replies not received within `script_reply_timeout_ms` / socket writes
+    /// that timed out.
     ln_timeouts,
     ln_frames_rx,
     /// Framing or checksum errors on received frames.
@@ -82,6 +110,20 @@ counters! {
     /// `ID,OK;l1;..` (accepted with warnings).
     ln_script_warnings,
     ln_script_errors,
+    /// Scripts written again (after CPERR, or after a lost reply whose tag was unknown).
+    ln_resends,
+    /// Commands given up after `listen_retry_max` resends.
+    ln_retries_exhausted,
+    /// Commands that failed at the controller (ERROR reply or retries exhausted).
+    ln_commands_failed,
+    /// `TMSTA 01,tag` queries asking whether a script whose reply was lost got queued.
+    ln_verify_queries,
+    /// Verifications that found the script queued or done (not resent).
+    ln_verified_queued,
+    /// Verifications given up after repeated CPERR (the tag is left to the tag polls).
+    ln_verify_abandoned,
+    /// Commands dropped unsent because a later `StopAndClear` superseded them.
+    commands_superseded,
     ln_tags_completed,
     /// Pending tags the controller no longer knows (`TMSTA 01,tag,none`, e.g. after a restart).
     ln_tags_lost,
@@ -109,6 +151,8 @@ pub struct TmStatus {
     pub last_cperr: Option<CpErr>,
     /// First error line of the last `ID,ERROR;..` reply.
     pub last_script_error_line: Option<u16>,
+    /// The last command that failed at the controller (typed; see the module doc).
+    pub last_failure: Option<TmCommandError>,
     /// QueueTags sent but not yet completed.
     pub pending_tags: u8,
     /// Highest tag sent.
@@ -136,11 +180,36 @@ impl Default for TmStatus {
             in_listen_node: None,
             last_cperr: None,
             last_script_error_line: None,
+            last_failure: None,
             pending_tags: 0,
             last_sent_tag: 0,
             published: Duration::ZERO,
         }
     }
+}
+
+/// Why a command the driver accepted failed at the controller (in [`TmStatus::last_failure`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum TmCommandError {
+    /// `ID,ERROR;line..`: the controller rejected the script; not resent.
+    #[error(
+        "script {id} (tag {tag}) rejected by the controller (ERROR, line {line:?}); not resent"
+    )]
+    Rejected {
+        id: u32,
+        tag: u32,
+        line: Option<u16>,
+    },
+    /// The script was not accepted after `attempts` writes (`listen_retry_max` + 1).
+    #[error(
+        "script {id} (tag {tag}) not accepted after {attempts} attempts (last CPERR {last_cperr:?}); listen_retry_max reached"
+    )]
+    RetriesExhausted {
+        id: u32,
+        tag: u32,
+        attempts: u32,
+        last_cperr: Option<CpErr>,
+    },
 }
 
 /// Driver start-up errors.
@@ -476,14 +545,157 @@ fn count_modbus_error(io: &Io, e: &tokio_modbus::Error) {
     }
 }
 
-/// Bookkeeping of one Listen Node connection.
+/// Where a script stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Step {
+    /// To be (re)written when the wire is free.
+    Send,
+    /// Written; its `TMSCT` reply (or a `CPERR`) is awaited.
+    AwaitReply,
+    /// Its reply was lost: ask `TMSTA 01,tag` when the wire is free.
+    Query,
+    /// That query is awaiting its answer.
+    AwaitQuery,
+}
+
+/// A script on (or about to go on) the wire.
+#[derive(Clone, Debug)]
+struct Inflight {
+    id: u32,
+    /// QueueTag of a motion; 0 = untagged (stop / pause / resume: idempotent).
+    tag: u32,
+    script: ln::ScriptBuf,
+    step: Step,
+    since: Instant,
+    /// Resends decided so far (each bounded by `listen_retry_max`).
+    resends: u32,
+    /// Verification queries answered with CPERR.
+    query_cperrs: u32,
+    /// A `StopAndClear` went out behind it: never resent or verified.
+    superseded: bool,
+    last_cperr: Option<CpErr>,
+    /// Written at least once (later writes count as resends).
+    written: bool,
+}
+
+impl Inflight {
+    fn new(id: u32, tag: u32, script: ln::ScriptBuf) -> Self {
+        Inflight {
+            id,
+            tag,
+            script,
+            step: Step::Send,
+            since: Instant::now(),
+            resends: 0,
+            query_cperrs: 0,
+            superseded: false,
+            last_cperr: None,
+            written: false,
+        }
+    }
+    fn on_wire(&self) -> bool {
+        matches!(self.step, Step::AwaitReply | Step::AwaitQuery)
+    }
+}
+
+/// An outstanding status query.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Poll {
+    /// `TMSTA 00`
+    Mode,
+    /// `TMSTA 01,tag`
+    Tag(u32),
+}
+
+/// Listen Node bookkeeping; survives reconnects (see [`LnSession::connection_lost`]).
 struct LnSession {
     next_id: u32,
-    /// (script id, tag or 0, sent at)
-    scripts: heapless::Vec<(u32, u32, Instant), 32>,
-    /// (tag, sent at)
+    /// Pending QueueTags (tag, sent at).
     tags: heapless::Vec<(u32, Instant), 32>,
     frame: ln::FrameBuf,
+    /// Commands taken from the mailbox, not yet written (one script on the wire at a time).
+    queue: std::collections::VecDeque<ArmCommand>,
+    /// The (non-stop) script on the wire.
+    script: Option<Inflight>,
+    /// A `StopAndClear` on the wire (it does not wait for the wire).
+    stop: Option<Inflight>,
+    poll: Option<(Poll, Instant)>,
+}
+
+impl LnSession {
+    /// Nothing awaits a reply: a new script or a tag poll may be written.
+    fn wire_idle(&self) -> bool {
+        self.script.is_none() && self.stop.is_none() && self.poll.is_none()
+    }
+
+    /// The connection is gone: what was on the wire is settled on the next one.
+    fn connection_lost(&mut self, io: &Io) {
+        for _ in self.queue.drain(..) {
+            inc(&io.c.commands_refused);
+        }
+        self.poll = None;
+        if self.stop.as_ref().is_some_and(Inflight::on_wire) {
+            // A stop is idempotent: send it again on the new connection (bounded).
+            retry(io, &mut self.stop, &mut self.tags);
+        }
+        if let Some(s) = self.script.as_mut() {
+            if s.superseded {
+                self.script = None;
+            } else if s.step != Step::Send {
+                if s.tag != 0 {
+                    // It may have been queued: ask before resending.
+                    s.step = Step::Query;
+                    s.query_cperrs = 0;
+                } else {
+                    retry(io, &mut self.script, &mut self.tags);
+                }
+            }
+        }
+        publish_pending(io, &self.tags);
+    }
+}
+
+fn publish_pending(io: &Io, tags: &heapless::Vec<(u32, Instant), 32>) {
+    let pending = tags.len() as u8;
+    io.update(|s| s.pending_tags = pending);
+}
+
+/// The command in `slot` failed for good: drop its tag, count and publish the typed error.
+fn fail(
+    io: &Io,
+    slot: &mut Option<Inflight>,
+    tags: &mut heapless::Vec<(u32, Instant), 32>,
+    e: TmCommandError,
+) {
+    let Some(s) = slot.take() else { return };
+    inc(&io.c.ln_commands_failed);
+    tracing::warn!("tm5: {e}");
+    if s.tag != 0 {
+        tags.retain(|(t, _)| *t != s.tag);
+    }
+    let pending = tags.len() as u8;
+    io.update(|st| {
+        st.last_failure = Some(e);
+        st.pending_tags = pending;
+    });
+}
+
+/// The script in `slot` was provably not queued: resend it if the budget allows, else fail.
+fn retry(io: &Io, slot: &mut Option<Inflight>, tags: &mut heapless::Vec<(u32, Instant), 32>) {
+    let Some(s) = slot.as_mut() else { return };
+    if s.resends < io.cfg.listen_retry_max {
+        s.resends += 1;
+        s.step = Step::Send;
+        return;
+    }
+    inc(&io.c.ln_retries_exhausted);
+    let e = TmCommandError::RetriesExhausted {
+        id: s.id,
+        tag: s.tag,
+        attempts: s.resends + 1,
+        last_cperr: s.last_cperr,
+    };
+    fail(io, slot, tags, e);
 }
 
 async fn listen_task(io: Rc<Io>) {
@@ -493,9 +705,16 @@ async fn listen_task(io: Rc<Io>) {
     let min_backoff = Duration::from_millis(io.cfg.reconnect_min_ms);
     let mut backoff = min_backoff;
     let ct = Duration::from_millis(io.cfg.connect_timeout_ms);
-    let mut next_id: u32 = 1;
-    // Pending QueueTags survive a reconnect: they are queried again on the new connection.
-    let mut tags: heapless::Vec<(u32, Instant), 32> = heapless::Vec::new();
+    // Pending tags and an unsettled script survive a reconnect.
+    let mut sess = LnSession {
+        next_id: 1,
+        tags: heapless::Vec::new(),
+        frame: ln::FrameBuf::new(),
+        queue: std::collections::VecDeque::with_capacity(io.cfg.mailbox_capacity),
+        script: None,
+        stop: None,
+        poll: None,
+    };
     while !io.stopped() {
         let stream = match tokio::time::timeout(ct, tokio::net::TcpStream::connect(addr)).await {
             Ok(Ok(s)) => s,
@@ -514,26 +733,19 @@ async fn listen_task(io: Rc<Io>) {
             inc(&io.c.commands_refused);
         }
         io.listen_up.store(true, Ordering::Release);
-        let pending = tags.len() as u8;
+        let pending = sess.tags.len() as u8;
         io.update(|s| {
             s.listen_connected = true;
             s.in_listen_node = None;
             s.pending_tags = pending;
         });
-        let mut sess = LnSession {
-            next_id,
-            scripts: heapless::Vec::new(),
-            tags: core::mem::take(&mut tags),
-            frame: ln::FrameBuf::new(),
-        };
         let shutdown = run_session(&io, stream, &mut sess).await;
-        next_id = sess.next_id;
-        tags = core::mem::take(&mut sess.tags);
         io.listen_up.store(false, Ordering::Release);
         io.update(|s| s.listen_connected = false);
         if shutdown {
             break;
         }
+        sess.connection_lost(&io);
         inc(&io.c.ln_disconnects);
         let d = io.backoff(&mut backoff);
         io.nap(d).await;
@@ -552,10 +764,11 @@ async fn run_session(io: &Io, stream: tokio::net::TcpStream, sess: &mut LnSessio
     let mut tag_tick = tokio::time::interval(Duration::from_millis(io.cfg.tag_poll_ms));
     tag_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
 
-    if ln::encode_tmsta_query(&mut sess.frame).is_ok()
-        && !write_frame(io, &mut wr, &sess.frame, wt).await
-    {
-        return false;
+    if ln::encode_tmsta_query(&mut sess.frame).is_ok() {
+        sess.poll = Some((Poll::Mode, Instant::now()));
+        if !write_frame(io, &mut wr, &sess.frame, wt).await {
+            return false;
+        }
     }
     loop {
         tokio::select! {
@@ -568,60 +781,213 @@ async fn run_session(io: &Io, stream: tokio::net::TcpStream, sess: &mut LnSessio
                         Some(Ok(f)) => { inc(&io.c.ln_frames_rx); handle_frame(io, sess, &f); }
                     }
                 }
+                // A CPERR or a settled script may let the next write go at once.
+                if !pump(io, sess, &mut wr, wt).await { return false; }
             }
             _ = cmd_tick.tick() => {
                 if io.stopped() { return true; }
-                while let Some(cmd) = io.mailbox.pop() {
-                    let Some(script_txt) = build_script(io, &cmd) else { inc(&io.c.commands_refused); continue; };
-                    let id = sess.next_id;
-                    sess.next_id = sess.next_id.wrapping_add(1).max(1);
-                    let mut id_txt: heapless::String<12> = heapless::String::new();
-                    let _ = core::fmt::Write::write_fmt(&mut id_txt, format_args!("{id}"));
-                    if ln::encode_tmsct(&id_txt, &script_txt, &mut sess.frame).is_err() {
-                        inc(&io.c.commands_refused);
-                        continue;
-                    }
-                    if !write_frame(io, &mut wr, &sess.frame, wt).await { return false; }
-                    inc(&io.c.ln_scripts_sent);
-                    let now = Instant::now();
-                    let tag = match cmd {
-                        ArmCommand::MoveJoints { tag, .. } => tag,
-                        ArmCommand::StopAndClear => {
-                            // Queued motion is gone: pending tags will never complete.
-                            sess.tags.clear();
-                            0
-                        }
-                        _ => 0,
-                    };
-                    if tag != 0 && sess.tags.push((tag, now)).is_err() {
-                        sess.tags.remove(0);
-                        let _ = sess.tags.push((tag, now));
-                    }
-                    if sess.scripts.push((id, tag, now)).is_err() {
-                        sess.scripts.remove(0);
-                        inc(&io.c.ln_timeouts);
-                        let _ = sess.scripts.push((id, tag, now));
-                    }
-                    let pending = sess.tags.len() as u8;
-                    io.update(|s| {
-                        s.pending_tags = pending;
-                        if tag != 0 { s.last_sent_tag = tag; }
-                    });
-                }
-                // Replies that never came.
-                let before = sess.scripts.len();
-                sess.scripts.retain(|(_, _, t)| t.elapsed() <= reply_to);
-                for _ in sess.scripts.len()..before { inc(&io.c.ln_timeouts); }
+                take_mailbox(io, sess);
+                if !check_timeouts(io, sess, reply_to) { return false; }
+                if !pump(io, sess, &mut wr, wt).await { return false; }
             }
             _ = tag_tick.tick(), if !sess.tags.is_empty() => {
-                let tag = sess.tags[0].0;
-                if ln::encode_tag_query(tag, &mut sess.frame).is_ok()
-                    && !write_frame(io, &mut wr, &sess.frame, wt).await {
-                    return false;
+                // Held while anything awaits its reply (and behind queued commands).
+                if sess.wire_idle() && sess.queue.is_empty() {
+                    let tag = sess.tags[0].0;
+                    if ln::encode_tag_query(tag, &mut sess.frame).is_ok() {
+                        sess.poll = Some((Poll::Tag(tag), Instant::now()));
+                        if !write_frame(io, &mut wr, &sess.frame, wt).await {
+                            return false;
+                        }
+                    }
                 }
             }
         }
     }
+}
+
+/// Moves mailbox commands into the session queue; a `StopAndClear` supersedes what is queued
+/// and the script on the wire, and is written without waiting for the wire.
+fn take_mailbox(io: &Io, sess: &mut LnSession) {
+    while let Some(cmd) = io.mailbox.pop() {
+        if !matches!(cmd, ArmCommand::StopAndClear) {
+            if sess.queue.len() >= io.cfg.mailbox_capacity {
+                inc(&io.c.commands_refused);
+                tracing::warn!("tm5: command queue full behind an unanswered script; dropped");
+                continue;
+            }
+            sess.queue.push_back(cmd);
+            continue;
+        }
+        for _ in sess.queue.drain(..) {
+            inc(&io.c.commands_superseded);
+        }
+        if let Some(s) = sess.script.as_mut() {
+            if s.on_wire() {
+                s.superseded = true;
+            } else {
+                // Not on the wire (awaiting a resend or a verification): never send it.
+                sess.script = None;
+            }
+        }
+        // Queued motion is gone: pending tags will never complete.
+        sess.tags.clear();
+        publish_pending(io, &sess.tags);
+        if sess.stop.is_some() {
+            // One stop on the wire covers this one.
+            inc(&io.c.commands_superseded);
+            continue;
+        }
+        let mut txt = ln::ScriptBuf::new();
+        if script::stop_and_clear_buffer(&mut txt).is_err() {
+            inc(&io.c.commands_refused);
+            continue;
+        }
+        let id = sess.next_id;
+        sess.next_id = sess.next_id.wrapping_add(1).max(1);
+        sess.stop = Some(Inflight::new(id, 0, txt));
+    }
+}
+
+/// Reply timeouts (see the module doc). `false` = drop the connection.
+fn check_timeouts(io: &Io, sess: &mut LnSession, reply_to: Duration) -> bool {
+    if sess
+        .stop
+        .as_ref()
+        .is_some_and(|s| s.step == Step::AwaitReply && s.since.elapsed() > reply_to)
+    {
+        inc(&io.c.ln_timeouts);
+        retry(io, &mut sess.stop, &mut sess.tags);
+    }
+    if let Some(s) = sess.script.as_mut() {
+        if s.on_wire() && s.since.elapsed() > reply_to {
+            inc(&io.c.ln_timeouts);
+            if s.superseded {
+                sess.script = None;
+            } else if s.step == Step::AwaitQuery {
+                // The query went unanswered too: settle it on a fresh connection.
+                return false;
+            } else if s.tag != 0 {
+                // Same connection: the controller answers the query after handling the script.
+                s.step = Step::Query;
+                s.query_cperrs = 0;
+            } else {
+                retry(io, &mut sess.script, &mut sess.tags);
+            }
+        }
+    }
+    if sess.poll.is_some_and(|(_, t)| t.elapsed() > reply_to) {
+        inc(&io.c.ln_timeouts);
+        return false;
+    }
+    true
+}
+
+/// Writes `s` (first time or resend). `false` = the connection is broken.
+async fn write_script(
+    io: &Io,
+    wr: &mut tokio::net::tcp::OwnedWriteHalf,
+    frame: &mut ln::FrameBuf,
+    s: &mut Inflight,
+    wt: Duration,
+) -> bool {
+    let mut id_txt: heapless::String<12> = heapless::String::new();
+    let _ = core::fmt::Write::write_fmt(&mut id_txt, format_args!("{}", s.id));
+    if ln::encode_tmsct(&id_txt, &s.script, frame).is_err() {
+        // Checked when the command was taken (same id and text): cannot happen. Treated as an
+        // unanswered write, so the reply timeout settles it (bounded).
+        s.step = Step::AwaitReply;
+        s.since = Instant::now();
+        return true;
+    }
+    if s.written {
+        inc(&io.c.ln_resends);
+    }
+    inc(&io.c.ln_scripts_sent);
+    s.written = true;
+    // On the wire from here on, even if the write fails half-way (then: verify, not resend).
+    s.step = Step::AwaitReply;
+    s.since = Instant::now();
+    write_frame(io, wr, frame, wt).await
+}
+
+/// Performs every write the state allows: a stop at once; a (re)send or verification query
+/// when nothing else awaits a reply; then the next queued command when the wire is idle.
+async fn pump(
+    io: &Io,
+    sess: &mut LnSession,
+    wr: &mut tokio::net::tcp::OwnedWriteHalf,
+    wt: Duration,
+) -> bool {
+    if let Some(s) = sess.stop.as_mut().filter(|s| s.step == Step::Send) {
+        if !write_script(io, wr, &mut sess.frame, s, wt).await {
+            return false;
+        }
+    }
+    let others_busy = sess.poll.is_some() || sess.stop.is_some();
+    if !others_busy {
+        if let Some(s) = sess.script.as_mut() {
+            match s.step {
+                Step::Send => {
+                    if !write_script(io, wr, &mut sess.frame, s, wt).await {
+                        return false;
+                    }
+                }
+                Step::Query => {
+                    if ln::encode_tag_query(s.tag, &mut sess.frame).is_ok() {
+                        inc(&io.c.ln_verify_queries);
+                        s.step = Step::AwaitQuery;
+                        s.since = Instant::now();
+                        if !write_frame(io, wr, &sess.frame, wt).await {
+                            return false;
+                        }
+                    }
+                }
+                Step::AwaitReply | Step::AwaitQuery => {}
+            }
+        }
+    }
+    while sess.wire_idle() {
+        let Some(cmd) = sess.queue.pop_front() else {
+            break;
+        };
+        let Some(txt) = build_script(io, &cmd) else {
+            inc(&io.c.commands_refused);
+            continue;
+        };
+        let id = sess.next_id;
+        let mut id_txt: heapless::String<12> = heapless::String::new();
+        let _ = core::fmt::Write::write_fmt(&mut id_txt, format_args!("{id}"));
+        if ln::encode_tmsct(&id_txt, &txt, &mut sess.frame).is_err() {
+            inc(&io.c.commands_refused);
+            continue;
+        }
+        sess.next_id = sess.next_id.wrapping_add(1).max(1);
+        let tag = match cmd {
+            ArmCommand::MoveJoints { tag, .. } => tag,
+            _ => 0,
+        };
+        let now = Instant::now();
+        if tag != 0
+            && !sess.tags.iter().any(|(t, _)| *t == tag)
+            && sess.tags.push((tag, now)).is_err()
+        {
+            sess.tags.remove(0);
+            let _ = sess.tags.push((tag, now));
+        }
+        let pending = sess.tags.len() as u8;
+        io.update(|s| {
+            s.pending_tags = pending;
+            if tag != 0 {
+                s.last_sent_tag = tag;
+            }
+        });
+        let s = sess.script.insert(Inflight::new(id, tag, txt));
+        if !write_script(io, wr, &mut sess.frame, s, wt).await {
+            return false;
+        }
+    }
+    true
 }
 
 async fn write_frame(
@@ -676,55 +1042,79 @@ fn handle_frame(io: &Io, sess: &mut LnSession, f: &ln::LnFrame) {
                 return;
             };
             let id: Option<u32> = rep.id.parse().ok();
-            let Some(pos) = sess.scripts.iter().position(|(i, _, _)| Some(*i) == id) else {
+            let is = |s: &Option<Inflight>| s.as_ref().is_some_and(|s| Some(s.id) == id);
+            let is_stop = is(&sess.stop);
+            if !is_stop && !is(&sess.script) {
                 inc(&io.c.ln_unexpected);
                 return;
+            }
+            let slot = if is_stop {
+                &mut sess.stop
+            } else {
+                &mut sess.script
             };
-            let (_, tag, _) = sess.scripts.remove(pos);
+            let Some(s) = slot.as_ref() else { return };
+            let (sid, tag, superseded) = (s.id, s.tag, s.superseded);
+            if s.step == Step::AwaitQuery {
+                // A late reply while its verification query is out: that answer still comes.
+                sess.poll = Some((Poll::Tag(tag), s.since));
+            }
             match rep.status {
                 ScriptStatus::Ok => {
                     inc(&io.c.ln_scripts_ok);
                     if !rep.lines.is_empty() {
                         inc(&io.c.ln_script_warnings);
                     }
+                    *slot = None;
                 }
                 ScriptStatus::Error => {
                     inc(&io.c.ln_script_errors);
-                    // The move was rejected: its tag will never complete.
-                    sess.tags.retain(|(t, _)| *t != tag);
                     let line = rep.lines.first().copied();
-                    let pending = sess.tags.len() as u8;
-                    io.update(|s| {
-                        s.last_script_error_line = line;
-                        s.pending_tags = pending;
-                    });
+                    io.update(|s| s.last_script_error_line = line);
+                    if superseded {
+                        *slot = None;
+                    } else {
+                        // The script was rejected (nothing queued): no resend.
+                        fail(
+                            io,
+                            slot,
+                            &mut sess.tags,
+                            TmCommandError::Rejected { id: sid, tag, line },
+                        );
+                    }
                 }
             }
         }
         "TMSTA" => match ln::parse_tmsta(&f.data) {
             Ok(TmstaReply::InListenNode { entered, .. }) => {
+                if matches!(sess.poll, Some((Poll::Mode, _))) {
+                    sess.poll = None;
+                }
                 io.update(|s| s.in_listen_node = Some(entered));
             }
             Ok(TmstaReply::TagStatus { tag, status }) => {
-                if status == TagState::Unknown && sess.tags.iter().any(|(t, _)| *t == tag) {
-                    sess.tags.retain(|(t, _)| *t != tag);
-                    inc(&io.c.ln_tags_lost);
-                    let pending = sess.tags.len() as u8;
-                    io.update(|s| s.pending_tags = pending);
+                if matches!(sess.poll, Some((Poll::Tag(t), _)) if t == tag) {
+                    sess.poll = None;
                 }
-                if status == TagState::Done {
-                    let was_pending = sess.tags.iter().any(|(t, _)| *t == tag);
-                    sess.tags.retain(|(t, _)| *t != tag);
-                    if was_pending {
-                        inc(&io.c.ln_tags_completed);
+                if let Some(s) = sess
+                    .script
+                    .as_mut()
+                    .filter(|s| s.step == Step::AwaitQuery && s.tag == tag)
+                {
+                    if s.superseded {
+                        sess.script = None;
+                        return;
                     }
-                    let pending = sess.tags.len() as u8;
-                    io.update(|s| {
-                        s.arm.completed_tag = s.arm.completed_tag.max(tag);
-                        s.pending_tags = pending;
-                        s.arm.moving = pending > 0;
-                    });
+                    if status == TagState::Unknown {
+                        // Provably not queued: resend (bounded).
+                        retry(io, &mut sess.script, &mut sess.tags);
+                        return;
+                    }
+                    // Queued or done: never resent; the tag is tracked as usual.
+                    inc(&io.c.ln_verified_queued);
+                    sess.script = None;
                 }
+                tag_status(io, sess, tag, status);
             }
             Ok(TmstaReply::Other { .. }) => inc(&io.c.ln_unexpected),
             Err(_) => inc(&io.c.ln_malformed_replies),
@@ -738,9 +1128,71 @@ fn handle_frame(io: &Io, sess: &mut LnSession, f: &ln::LnFrame) {
                         s.in_listen_node = Some(false);
                     }
                 });
+                on_cperr(io, sess, code);
             }
             Err(_) => inc(&io.c.ln_malformed_replies),
         },
         _ => inc(&io.c.ln_unexpected),
+    }
+}
+
+/// Attributes a CPERR to the one request it can belong to (see the module doc).
+fn on_cperr(io: &Io, sess: &mut LnSession, code: CpErr) {
+    if let Some(s) = sess.stop.as_mut().filter(|s| s.step == Step::AwaitReply) {
+        s.last_cperr = Some(code);
+        retry(io, &mut sess.stop, &mut sess.tags);
+        return;
+    }
+    if let Some(s) = sess.script.as_mut() {
+        match s.step {
+            Step::AwaitReply if s.superseded => {
+                sess.script = None;
+                return;
+            }
+            Step::AwaitReply => {
+                // Rejected packet: nothing was queued.
+                s.last_cperr = Some(code);
+                retry(io, &mut sess.script, &mut sess.tags);
+                return;
+            }
+            Step::AwaitQuery => {
+                s.query_cperrs += 1;
+                if s.query_cperrs <= io.cfg.listen_retry_max && !s.superseded {
+                    s.step = Step::Query;
+                } else {
+                    // Cannot tell whether it was queued: never resend; the tag polls decide.
+                    inc(&io.c.ln_verify_abandoned);
+                    sess.script = None;
+                }
+                return;
+            }
+            Step::Send | Step::Query => {}
+        }
+    }
+    if sess.poll.is_some() {
+        // The status query was rejected.
+        sess.poll = None;
+    }
+}
+
+/// Tag bookkeeping from a `TMSTA 01,tag,status` (answer to a poll or unsolicited).
+fn tag_status(io: &Io, sess: &mut LnSession, tag: u32, status: TagState) {
+    if status == TagState::Unknown && sess.tags.iter().any(|(t, _)| *t == tag) {
+        sess.tags.retain(|(t, _)| *t != tag);
+        inc(&io.c.ln_tags_lost);
+        publish_pending(io, &sess.tags);
+    }
+    if status == TagState::Done {
+        let was_pending = sess.tags.iter().any(|(t, _)| *t == tag);
+        sess.tags.retain(|(t, _)| *t != tag);
+        if was_pending {
+            inc(&io.c.ln_tags_completed);
+        }
+        let pending = sess.tags.len() as u8;
+        io.update(|s| {
+            s.arm.completed_tag = s.arm.completed_tag.max(tag);
+            s.pending_tags = pending;
+            s.arm.moving = pending > 0;
+        });
     }
 }

@@ -6,5 +6,5 @@ pub mod listen_node;
 pub mod oneshot;
 pub mod registers;
 
-pub use config::{Tm5Config, Tm5ConfigError};
-pub use driver::{DriverStats, Tm5Driver, Tm5Error, TmCounters, TmStatus};
+pub use config::{Tm5Config, Tm5ConfigError, LISTEN_RETRY_MAX_LIMIT};
+pub use driver::{DriverStats, Tm5Driver, Tm5Error, TmCommandError, TmCounters, TmStatus};

@@ -353,10 +353,11 @@ fn s4_mission_modbus_stall_pauses_then_continues() {
 }
 
 /// Scenarios 5, 6 and 7 at mission level, in one mission: Modbus exception and truncated
-/// replies, a Listen Node CPERR on a motion script (not resent yet: see below), and corrupt CAN
-/// traffic (unknown ids, wrong DLC, bad cannelloni version). Each is
-/// rejected and counted by its driver (the counts are in the log's DriverCounters and in
-/// report.json), nothing panics, the plant is reported and the row ends normally.
+/// replies, a Listen Node CPERR on a motion script (the driver resends it: `listen_retry_max`
+/// from `[tm]`), and corrupt CAN traffic (unknown ids, wrong DLC, bad cannelloni version). Each
+/// is rejected and counted by its driver (the counts are in the log's DriverCounters and in
+/// report.json), nothing panics, the CPERR'd motion completes after the resend so the plant is
+/// phenotyped, and the row ends normally.
 #[test]
 fn s5_s6_s7_mission_protocol_faults_are_counted_and_the_mission_goes_on() {
     use hil_tests::{Channel, Corruption, Fault, FaultEvent, FaultPlan};
@@ -413,11 +414,24 @@ fn s5_s6_s7_mission_protocol_faults_are_counted_and_the_mission_goes_on() {
         f("tm5.modbus_malformed") + f("tm5.modbus_timeouts") + f("tm5.modbus_disconnects") >= 1,
         "truncated Modbus replies counted"
     );
-    // Documented current behaviour (issue 7 note): the driver does not resend a script the
-    // controller answered with CPERR; the lost motion's tag is reported lost and the mission's
-    // motion timeout ends the plant as a driver fault (reported, not lost) and goes on.
+    // The CPERR'd motion script was resent (once: the fault acts once) and completed, so the
+    // plant is phenotyped instead of ending on the 30 s motion timeout.
+    assert_eq!(f("tm5.ln_resends"), 1, "the CPERR'd script was resent once");
+    assert_eq!(f("tm5.ln_retries_exhausted"), 0);
+    assert_eq!(f("tm5.ln_commands_failed"), 0);
+    let resend_logged = recs.iter().any(|r| {
+        matches!(r, Record::DriverCounters(c) if c.driver == "tm5"
+            && c.counters.iter().any(|(k, v)| k == "ln_resends" && *v == 1))
+    });
+    assert!(resend_logged, "the resend is visible in the flight log");
+    let timeouts = phases(&recs)
+        .iter()
+        .filter(|(_, _, n)| *n == rt::telemetry::Note::MotionTimeout)
+        .count();
+    assert_eq!(timeouts, 0, "no motion timed out");
     let p = &res.report.plants[0];
     eprintln!("plant: {:?} {}", p.status, p.status_detail);
+    assert_eq!(p.status, PlantOutcome::Done, "{}", p.status_detail);
     let logged = recs.iter().any(|r| {
         matches!(r, Record::DriverCounters(c) if c.driver == "ugv"
             && c.counters.iter().any(|(k, v)| k == "wrong_dlc" && *v >= 1))

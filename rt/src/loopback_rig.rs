@@ -51,15 +51,8 @@ pub fn loopback_rig(
         },
         tm_faults: faults.tm,
         ugv_faults: faults.ugv,
-        tm_driver: hal::tm::Tm5Config {
-            unit_id: t.modbus_unit_id,
-            poll_hz: f64::from(t.poll_hz),
-            connect_timeout_ms: u64::from(t.connect_timeout_ms),
-            request_timeout_ms: u64::from(t.request_timeout_ms),
-            reconnect_min_ms: u64::from(t.reconnect_backoff_ms[0]),
-            reconnect_max_ms: u64::from(t.reconnect_backoff_ms[1]),
-            ..Default::default()
-        },
+        // Addresses are replaced by the mocks' bound ones.
+        tm_driver: t.driver_config(),
         ugv_link: hal::ugv::UgvLinkConfig {
             motion_period_ms: u64::from(cfg.can.command_period_ms),
             ..Default::default()

@@ -204,7 +204,30 @@ impl TmConfig {
         v.range("connect_timeout_ms", self.connect_timeout_ms, 1, 60_000);
         v.range("request_timeout_ms", self.request_timeout_ms, 1, 60_000);
         backoff(v, "reconnect_backoff_ms", self.reconnect_backoff_ms);
-        v.range("listen_retry_max", self.listen_retry_max, 0, 20);
+        v.range(
+            "listen_retry_max",
+            self.listen_retry_max,
+            0,
+            hal::tm::LISTEN_RETRY_MAX_LIMIT,
+        );
+    }
+
+    /// The TM5 driver's config for this `[tm]` section (every key the driver has is mapped;
+    /// the rest keep the driver defaults). `phenobot` validates `[tm]` first; the driver
+    /// validates again when it starts.
+    pub fn driver_config(&self) -> hal::tm::Tm5Config {
+        hal::tm::Tm5Config {
+            modbus_addr: self.modbus_addr.to_string(),
+            unit_id: self.modbus_unit_id,
+            poll_hz: f64::from(self.poll_hz),
+            listen_node_addr: Some(self.listen_node_addr.to_string()),
+            connect_timeout_ms: u64::from(self.connect_timeout_ms),
+            request_timeout_ms: u64::from(self.request_timeout_ms),
+            reconnect_min_ms: u64::from(self.reconnect_backoff_ms[0]),
+            reconnect_max_ms: u64::from(self.reconnect_backoff_ms[1]),
+            listen_retry_max: self.listen_retry_max,
+            ..Default::default()
+        }
     }
 }
 

@@ -61,6 +61,28 @@ fn wrong_type_and_bad_enum_name_the_key() {
 }
 
 #[test]
+fn tm_listen_retry_max_is_validated_and_reaches_the_driver() {
+    let e = err_of("[tm]\nlisten_retry_max = 21\n");
+    assert_eq!(e.keys(), vec!["tm.listen_retry_max"], "{e}");
+    assert!(
+        e.to_string()
+            .contains("tm.listen_retry_max = 21: must be in 0..=20"),
+        "{e}"
+    );
+    let c = Config::from_toml_str("[tm]\nlisten_retry_max = 5\n").unwrap();
+    let d = c.tm.driver_config();
+    assert_eq!(d.listen_retry_max, 5);
+    assert!(d.validate().is_ok(), "{:?}", d.validate());
+    assert_eq!(Config::default().tm.driver_config().listen_retry_max, 2);
+    // The driver checks the same rule, naming the same key.
+    let bad = hal::tm::Tm5Config {
+        listen_retry_max: 21,
+        ..d
+    };
+    assert_eq!(bad.validate().unwrap_err().key, "listen_retry_max");
+}
+
+#[test]
 fn several_violations_are_all_reported() {
     let src = r#"
 [planner.sea]

@@ -364,6 +364,11 @@ fn s5_s6_s7_mission_protocol_faults_are_counted_and_the_mission_goes_on() {
     let mut cfg = loopback_config(1);
     cfg.executor.bare_sleep_baseline_ticks = 0;
     cfg.watchdogs.ugv_feedback.limit_ms = 400;
+    // The faults all act before the plant's Stage 2; one Stage-2 round with one viewpoint per
+    // region saves ~10 s of wall time (the plant now completes instead of ending on the 30 s
+    // motion timeout).
+    cfg.stage2.n_round_max = 1;
+    cfg.stage2.k_vp = 1;
     let mut req = RunRequest::new(cfg, out_dir("s567-mission"));
     req.loopback_faults.tm = FaultPlan {
         events: vec![

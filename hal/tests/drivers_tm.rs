@@ -114,6 +114,8 @@ struct LnState {
     reply_delay_ms: u64,
     /// Bytes the driver wrote while a script reply was held back.
     early_bytes: usize,
+    /// Hold back only the next script reply (`reply_delay_ms` is reset after it).
+    delay_once: bool,
     /// Execute the next script, then drop the connection without replying.
     hang_up_after_exec: bool,
     sta_queries: u32,
@@ -165,9 +167,13 @@ fn serve_ln(mut s: TcpStream, st: Arc<Mutex<LnState>>) {
                 std::thread::sleep(Duration::from_millis(delay));
                 let mut probe = [0u8; 256];
                 s.set_nonblocking(true).unwrap();
-                let early = s.read(&mut probe).unwrap_or(0);
+                let early = s.peek(&mut probe).unwrap_or(0);
                 s.set_nonblocking(false).unwrap();
-                st.lock().unwrap().early_bytes += early;
+                let mut g = st.lock().unwrap();
+                g.early_bytes += early;
+                if g.delay_once {
+                    g.reply_delay_ms = 0;
+                }
             }
             let mut g = st.lock().unwrap();
             if g.corrupt {
@@ -720,5 +726,45 @@ fn listen_node_retry_policy_holds_polls_and_never_duplicates() {
     let st = drv.stats();
     assert_eq!(st.ln_verify_queries, 2, "{st:?}");
     assert_eq!(st.ln_disconnects, 2);
+
+    // A StopAndClear never waits behind a motion's held reply: it is on the wire while the
+    // motion's reply is still held; the superseded motion is neither resent nor verified.
+    {
+        let mut g = lns.lock().unwrap();
+        g.reply_delay_ms = 500;
+        g.delay_once = true;
+        g.early_bytes = 0;
+    }
+    let sent = drv.stats().ln_scripts_sent;
+    drv.command(move_to(11.0, 7)).unwrap();
+    assert!(wait_for(|| drv.stats().ln_scripts_sent == sent + 1));
+    drv.command(ArmCommand::StopAndClear).unwrap();
+    assert!(wait_for(|| drv.stats().ln_scripts_sent == sent + 2));
+    assert!(
+        wait_for(|| drv.stats().ln_scripts_ok == 6),
+        "{:?}",
+        drv.stats()
+    );
+    lns.lock().unwrap().reply_delay_ms = 0;
+    assert!(
+        lns.lock().unwrap().early_bytes > 0,
+        "the stop was written while the motion's reply was held"
+    );
+    let g = lns.lock().unwrap();
+    let stops = g
+        .scripts
+        .iter()
+        .filter(|s| *s == "StopAndClearBuffer()")
+        .count();
+    drop(g);
+    assert_eq!(stops, 1);
+    assert_eq!(sent_with_tag(&lns, 7), 1);
+    assert_eq!(
+        drv.status().unwrap().pending_tags,
+        0,
+        "the stop cleared tag 7"
+    );
+    let st = drv.stats();
+    assert_eq!((st.ln_resends, st.ln_verify_queries), (2, 2), "{st:?}");
     println!("retry policy counters: {st:?}");
 }

@@ -294,6 +294,67 @@ fn segmentation_labels_95_percent_and_counts_every_node() {
     }
 }
 
+/// Issue 6: a blade hangs in front of the stem base and the stem behind it is missing (as on the
+/// simulated melons, where the thesis SEA then starts every chain on a leaf and the shell rule
+/// labels the blade parts near the stem as petiole). The default segmentation (shape-based
+/// petioles, sheet-avoiding SEA with root-axis start points) must still find the stem, label
+/// >= 95 % of the points (the thesis configuration, printed alongside, gets ~88 %) and count the
+/// nodes to within one.
+#[test]
+fn segmentation_survives_a_leaf_hiding_the_stem_base() {
+    for seed in [31, 32] {
+        let p = SynthPlant::generate(
+            &SynthPlantParams {
+                points: 60_000,
+                stem_gap_m: Some((0.0, 0.16)),
+                occluding_leaf_z_m: vec![0.08],
+                ..Default::default()
+            },
+            seed,
+        );
+        let truth = p.cloud.labels().unwrap();
+        let acc = |labels: &[u8]| {
+            labels.iter().zip(truth).filter(|(a, b)| a == b).count() as f64 / truth.len() as f64
+        };
+        let mut thesis = AnalyzeConfig::default();
+        thesis.sea.shape_radius_m = 0.0;
+        thesis.sea.axis_start_radius_m = 0.0;
+        thesis.sea.axis_max_offset_m = 0.0;
+        thesis.segment.petiole_rule = planner::plant::segment::PetioleRule::Shell;
+        thesis.segment.fruit.max_radius_m = 0.0;
+        let old = analyze(&p.cloud, &thesis);
+        let rep = analyze(&p.cloud, &AnalyzeConfig::default());
+        println!(
+            "seed {seed}: accuracy {:.4} (thesis {:.4}), eta_sp {:.3} (thesis {:.3}), nodes {} (thesis {}) of {}, {:.0} ms",
+            acc(&rep.labels),
+            acc(&old.labels),
+            rep.stem.eta_sp,
+            old.stem.eta_sp,
+            rep.nodes,
+            old.nodes,
+            p.truth.nodes.len(),
+            rep.timings_ms.total
+        );
+        assert!(
+            rep.stem.accepted && rep.stem.eta_sp >= 0.85,
+            "{:?}",
+            rep.stem
+        );
+        assert!(acc(&rep.labels) >= 0.95, "accuracy {}", acc(&rep.labels));
+        // Not exact yet: the occluding blade's rim can pass as a petiole (seed 32 counts 7).
+        assert!(
+            rep.nodes.abs_diff(p.truth.nodes.len()) <= 1,
+            "nodes {}",
+            rep.nodes
+        );
+        assert!(
+            rep.fruits.is_empty(),
+            "no fruit on this plant: {:?}",
+            rep.fruits
+        );
+    }
+}
+
 /// The literal §3.11 blocking index (the pre-grid brute force of `optimizer.rs`), kept here as
 /// an independent reference: every cloud point against the three sight segments of every
 /// candidate, returning `(candidate, BI)` sorted by (BI, |theta - 270 deg|).

@@ -8,6 +8,7 @@
 mod blocking;
 pub mod cluster;
 pub mod filter;
+pub mod fruit;
 pub mod headon;
 pub mod height;
 pub mod occlusion;
@@ -16,6 +17,7 @@ pub mod pipeline;
 pub mod scale;
 pub mod sea;
 pub mod segment;
+pub mod shape;
 pub mod viewpoints;
 
 /// Per-point organ labels (`phenotool analyze --labels`, issue 3): 0 other.

@@ -111,6 +111,8 @@ pub struct AnalyzeReport {
     pub nodes: usize,
     pub leaves: Vec<OrganSummary>,
     pub petioles: Vec<OrganSummary>,
+    /// Detected fruits (not in the thesis; see `SegmentConfig::fruit`).
+    pub fruits: Vec<super::fruit::Fruit>,
     pub timings_ms: Timings,
     /// `"Done"`, `"BudgetExhausted"` or the failure text of the occlusion check.
     pub status: String,
@@ -229,6 +231,7 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     };
     report.leaves = seg.leaves.iter().map(summary).collect();
     report.petioles = seg.petioles.iter().map(summary).collect();
+    report.fruits = seg.fruits.clone();
     report.timings_ms.total = ms(t_all);
     report
 }

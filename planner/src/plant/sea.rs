@@ -9,6 +9,7 @@
 //! the cloud's own minimum keeps SEA valid for clouds whose root sits slightly below or above 0.
 //! Heights (`h_plant`, `eta`) are measured from `z_base`.
 
+use super::shape::local_shapes;
 use crate::cloud::Cloud;
 use crate::outcome::{Budget, BudgetMeter, FailReason, Outcome, Status};
 use crate::pca::pca;
@@ -38,6 +39,24 @@ pub struct SeaConfig {
     pub g_th: f64,
     /// Densification distance `d_ip` (0.005 m).
     pub d_ip_m: f64,
+    /// Not in the thesis (0 = off = thesis): radius of the local PCA ([`crate::plant::shape`])
+    /// that marks sheet-like `P_d1` points — `sqrt(lambda_2) > sheet_cross_m`, i.e. leaf blade
+    /// — which chains may not step on and densification does not add. The thesis lets a chain
+    /// climb any point, so with a large `d_adj` it runs up a leaf edge; stems and petioles are
+    /// tubes (`sqrt(lambda_2)` ~ 2–3.5 mm at 11 mm), blades sheets (~4–6 mm).
+    pub shape_radius_m: f64,
+    /// Cross spread above which a point is sheet-like (0.004 m), see `shape_radius_m`.
+    pub sheet_cross_m: f64,
+    /// Not in the thesis (0 = off): extra start points anywhere in the plant, the `d2` voxels of
+    /// non-sheet points within this horizontal distance of the root axis `x = y = 0` of `{P_i}`.
+    /// The thesis starts only in the bottom `h_SSR`, which fails when a leaf hides the stem
+    /// base (then every start point is on a leaf). 0.05 m: stem sway plus localization error.
+    pub axis_start_radius_m: f64,
+    /// Not in the thesis (0 = off): candidates whose mean horizontal distance from the root axis
+    /// exceeds this are only selected when no candidate is closer (the main stem grows up from
+    /// the root; leaf edges and petioles that look vertical lie off-axis; a cloud that is not in
+    /// `{P_i}` has no candidate on the axis and keeps the thesis choice). 0.05 m.
+    pub axis_max_offset_m: f64,
 }
 
 impl Default for SeaConfig {
@@ -52,6 +71,10 @@ impl Default for SeaConfig {
             d_gain_half_width_m: 0.1,
             g_th: 0.1,
             d_ip_m: 0.005,
+            shape_radius_m: 0.011,
+            sheet_cross_m: 0.004,
+            axis_start_radius_m: 0.05,
+            axis_max_offset_m: 0.05,
         }
     }
 }
@@ -67,6 +90,10 @@ impl SeaConfig {
             d_th_m: self.d_th_m * k,
             d_gain_half_width_m: self.d_gain_half_width_m * k,
             d_ip_m: self.d_ip_m * k,
+            shape_radius_m: self.shape_radius_m * k,
+            sheet_cross_m: self.sheet_cross_m * k,
+            axis_start_radius_m: self.axis_start_radius_m * k,
+            axis_max_offset_m: self.axis_max_offset_m * k,
             ..*self
         }
     }
@@ -122,6 +149,8 @@ pub struct SeaIndex {
     pub z_base_m: f64,
     /// `h_plant = max_z(P) - z_base` (Eq 5.17).
     pub h_plant_m: f64,
+    /// `P_d1` points chains may use (`None` = all; see `SeaConfig::shape_radius_m`).
+    pub searchable: Option<Vec<bool>>,
     /// The config the index was built with (`d1`, `d2`, `h_SSR`).
     pub cfg: SeaConfig,
 }
@@ -173,8 +202,31 @@ impl SeaIndex {
             .map(|(i, _)| i)
             .collect();
         let low = Cloud::from_points(low_idx.iter().map(|&i| cloud.points()[i]).collect());
-        let start_points = voxel_downsample(&low, cfg.d2_m as f32).points().to_vec();
+        let mut start_points = voxel_downsample(&low, cfg.d2_m as f32).points().to_vec();
         let kd = KdIndex::build(d1.points());
+        let searchable = (cfg.shape_radius_m > 0.0).then(|| {
+            local_shapes(d1.points(), &kd, cfg.shape_radius_m)
+                .iter()
+                .map(|s| s.n >= 3 && s.sigma_m[1] <= cfg.sheet_cross_m)
+                .collect::<Vec<bool>>()
+        });
+        if cfg.axis_start_radius_m > 0.0 {
+            let r2 = (cfg.axis_start_radius_m * cfg.axis_start_radius_m) as f32;
+            let near: Vec<Point3<f32>> = d1
+                .points()
+                .iter()
+                .enumerate()
+                .filter(|(i, p)| {
+                    p.x * p.x + p.y * p.y <= r2
+                        && (p.z as f64) > z_top
+                        && searchable.as_ref().is_none_or(|s| s[*i])
+                })
+                .map(|(_, p)| *p)
+                .collect();
+            start_points.extend_from_slice(
+                voxel_downsample(&Cloud::from_points(near), cfg.d2_m as f32).points(),
+            );
+        }
         Ok(SeaIndex {
             d1,
             weights,
@@ -183,6 +235,7 @@ impl SeaIndex {
             start_points,
             z_base_m: z_min,
             h_plant_m: (z_max - z_min).max(0.0),
+            searchable,
             cfg: *cfg,
         })
     }
@@ -208,6 +261,9 @@ pub struct StemCandidate {
     pub eta: f64,
     /// `S_m = N_m c_m eta_m` (Eq 5.16, [E19]); 0 for candidates with `N_m < 2`.
     pub score: f64,
+    /// Mean horizontal distance from the root axis above `SeaConfig::axis_max_offset_m`: not
+    /// selectable while any on-axis candidate exists (never set when that option is 0).
+    pub off_axis: bool,
 }
 
 impl StemCandidate {
@@ -317,6 +373,9 @@ impl StemExtractor {
                 let mut best: Option<usize> = None;
                 let mut best_g = 0.0;
                 for &j in &nbrs {
+                    if index.searchable.as_ref().is_some_and(|s| !s[j]) {
+                        continue;
+                    }
                     let g = cfg.gain(&c, &to64(&pts[j]));
                     if g < cfg.g_th || g <= 0.0 {
                         continue;
@@ -340,7 +399,7 @@ impl StemExtractor {
             chain_pts.extend(chain.iter().map(|&j| pts[j]));
             let gen = m as u32 + 1;
             let mut dense = densify_stamped(
-                &chain_pts, pts, &index.kd, cfg.d_ip_m, &mut stamp, gen, &mut nbrs,
+                &chain_pts, pts, &index.kd, cfg.d_ip_m, None, &mut stamp, gen, &mut nbrs,
             );
             for &j in &chain {
                 if stamp[j] != gen {
@@ -351,10 +410,11 @@ impl StemExtractor {
             dense.sort_unstable();
             candidates.push(score_candidate(index, s, chain, dense));
         }
+        let any_on_axis = candidates.iter().any(|c| c.dense.len() >= 2 && !c.off_axis);
         let best = candidates
             .iter()
             .enumerate()
-            .filter(|(_, c)| c.dense.len() >= 2)
+            .filter(|(_, c)| c.dense.len() >= 2 && (!c.off_axis || !any_on_axis))
             .fold(None::<(usize, f64)>, |acc, (i, c)| match acc {
                 Some((_, s)) if s >= c.score => acc,
                 _ => Some((i, c.score)),
@@ -404,6 +464,15 @@ fn score_candidate(
     } else {
         (0.0, 0.0)
     };
+    let off_axis = index.cfg.axis_max_offset_m > 0.0 && !dense.is_empty() && {
+        let n = dense.len() as f64;
+        let r = dense
+            .iter()
+            .map(|&i| ((pts[i].x as f64).powi(2) + (pts[i].y as f64).powi(2)).sqrt())
+            .sum::<f64>()
+            / n;
+        r > index.cfg.axis_max_offset_m
+    };
     let score = if dense.len() >= 2 {
         dense.len() as f64 * verticality * eta
     } else {
@@ -416,6 +485,7 @@ fn score_candidate(
         verticality,
         eta,
         score,
+        off_axis,
     }
 }
 
@@ -429,7 +499,7 @@ pub fn densify(
 ) -> Vec<usize> {
     let mut stamp = vec![0u32; cloud.len()];
     let mut nbrs = Vec::new();
-    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, &mut stamp, 1, &mut nbrs);
+    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, None, &mut stamp, 1, &mut nbrs);
     v.sort_unstable();
     v
 }
@@ -439,6 +509,7 @@ fn densify_stamped(
     cloud: &[Point3<f32>],
     kd: &KdIndex,
     d_ip_m: f64,
+    mask: Option<&[bool]>,
     stamp: &mut [u32],
     gen: u32,
     nbrs: &mut Vec<usize>,
@@ -454,7 +525,7 @@ fn densify_stamped(
         nbrs.clear();
         kd.within(&to32(&mid), (len2.sqrt() * 0.5 + d_ip_m) as f32, nbrs);
         for &q in nbrs.iter() {
-            if stamp[q] == gen {
+            if stamp[q] == gen || mask.is_some_and(|m| !m[q]) {
                 continue;
             }
             let qp = to64(&cloud[q]);

@@ -10,8 +10,12 @@
 //! `min_org` counts full-resolution points through the weights.
 
 use super::cluster::weighted_clusters;
+use super::fruit::{detect_fruits, Fruit, FruitConfig};
+use super::sea::to64;
+use super::shape::local_shapes;
 use super::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
 use crate::cloud::Cloud;
+use crate::pca::pca;
 use crate::spatial::KdIndex;
 
 /// Segmentation parameters (§4).
@@ -26,6 +30,45 @@ pub struct SegmentConfig {
     pub tol_org_m: f64,
     /// Minimum organ size `min_org` (50 full-resolution points).
     pub min_org_points: usize,
+    /// How points outside `r_pet_l` become petiole or leaf (see [`PetioleRule`]).
+    pub petiole_rule: PetioleRule,
+    /// `Shape` rule: radius of the neighbourhood whose PCA describes a point's local shape
+    /// (0.011 m, ~2 `d1` voxels: enough voxels to tell a line from a sheet, small enough not to
+    /// mix a petiole with the blade it carries).
+    pub shape_radius_m: f64,
+    /// `Shape` rule: a point is thin (petiole-like) when the spread across its neighbourhood's
+    /// main axis, `sqrt(lambda_2)`, is at most this (0.003 m; a blade patch of radius
+    /// `shape_radius` spreads ~`shape_radius/2` = 5 mm, a 2–3 mm petiole 1.5–2.5 mm).
+    pub thin_cross_m: f64,
+    /// `Shape` rule: a `tol_org`-connected group of thin points is a petiole when it is at
+    /// least this long (extent along its main axis; 0.03 m — shorter thin bits are leaf edges).
+    pub petiole_min_length_m: f64,
+    /// `Shape` rule: ... and comes within this distance of the stem (its node; 0.05 m, stem
+    /// radius plus a hidden stretch).
+    pub petiole_attach_m: f64,
+    /// `Shape` rule: ... and radiates from the stem: `|cos|` of the angle between its main axis
+    /// and the direction from its attachment to its centroid at least this (0.5; a blade edge
+    /// passing in front of the stem runs across that direction).
+    pub petiole_min_radial: f64,
+    /// Not in the thesis: fruit detection ([`super::fruit`]); fruit points get label other
+    /// instead of leaf/petiole. `fruit.max_radius_m = 0` = off (thesis).
+    pub fruit: FruitConfig,
+}
+
+/// Petiole/leaf decision of §3.12.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PetioleRule {
+    /// The thesis: distance `d` to the stem, `r_pet_l <= d <= r_pet_u` is petiole, farther is
+    /// leaf. Labels blade parts near the stem as petiole and petiole parts beyond `r_pet_u` as
+    /// leaf (the thesis's own known limitation).
+    Shell,
+    /// Not in the thesis: a petiole is a thin, elongated, stem-attached structure. Points whose
+    /// local PCA is thin ([`crate::plant::shape`]) are clustered with `tol_org`; clusters at
+    /// least `petiole_min_length_m` long that reach within `petiole_attach_m` of the stem are
+    /// petioles, everything else outside `r_pet_l` is leaf. `r_pet_u` is not used.
+    #[default]
+    Shape,
 }
 
 impl Default for SegmentConfig {
@@ -35,6 +78,13 @@ impl Default for SegmentConfig {
             r_pet_u_m: 0.08,
             tol_org_m: 0.01,
             min_org_points: 50,
+            petiole_rule: PetioleRule::Shape,
+            shape_radius_m: 0.011,
+            thin_cross_m: 0.003,
+            petiole_min_length_m: 0.02,
+            petiole_attach_m: 0.05,
+            petiole_min_radial: 0.5,
+            fruit: FruitConfig::default(),
         }
     }
 }
@@ -46,6 +96,11 @@ impl SegmentConfig {
             r_pet_l_m: self.r_pet_l_m * k,
             r_pet_u_m: self.r_pet_u_m * k,
             tol_org_m: self.tol_org_m * k,
+            shape_radius_m: self.shape_radius_m * k,
+            thin_cross_m: self.thin_cross_m * k,
+            petiole_min_length_m: self.petiole_min_length_m * k,
+            petiole_attach_m: self.petiole_attach_m * k,
+            fruit: self.fruit.scaled(k),
             ..*self
         }
     }
@@ -78,6 +133,8 @@ pub struct Segmentation {
     pub stem_points: u64,
     pub petioles: Vec<OrganCluster>,
     pub leaves: Vec<OrganCluster>,
+    /// Detected fruits (label other; empty unless `fruit` detection is on).
+    pub fruits: Vec<Fruit>,
 }
 
 impl Segmentation {
@@ -121,6 +178,7 @@ pub fn segment_organs(
             stem_points: 0,
             petioles: Vec::new(),
             leaves: Vec::new(),
+            fruits: Vec::new(),
         };
     }
     let stem_pts: Vec<_> = stem.iter().map(|&i| pts[i]).collect();
@@ -128,8 +186,8 @@ pub fn segment_organs(
     for &i in stem {
         labels[i] = LABEL_STEM;
     }
-    let mut pet = Vec::new();
-    let mut leaf = Vec::new();
+    // Stem-distance pass: inner shell -> stem (both rules), shell rule -> petiole / leaf.
+    let mut dist = vec![f64::INFINITY; n];
     for i in 0..n {
         if labels[i] == LABEL_STEM {
             continue;
@@ -142,16 +200,33 @@ pub fn segment_organs(
             continue;
         };
         let d = d as f64;
-        if d < cfg.r_pet_l_m {
-            labels[i] = LABEL_STEM;
-        } else if d <= cfg.r_pet_u_m {
-            labels[i] = LABEL_PETIOLE;
-            pet.push(i);
+        dist[i] = d;
+        labels[i] = if d < cfg.r_pet_l_m {
+            LABEL_STEM
+        } else if cfg.petiole_rule == PetioleRule::Shell && d <= cfg.r_pet_u_m {
+            LABEL_PETIOLE
         } else {
-            labels[i] = LABEL_LEAF;
-            leaf.push(i);
+            LABEL_LEAF
+        };
+    }
+    let mut fruits = Vec::new();
+    if cfg.fruit.max_radius_m > 0.0 {
+        let kd = KdIndex::build(pts);
+        let cand: Vec<usize> = (0..n)
+            .filter(|&i| labels[i] == LABEL_LEAF || labels[i] == LABEL_PETIOLE)
+            .collect();
+        for (f, members) in detect_fruits(pts, &kd, &cand, &cfg.fruit) {
+            for &i in &members {
+                labels[i] = LABEL_OTHER;
+            }
+            fruits.push(f);
         }
     }
+    if cfg.petiole_rule == PetioleRule::Shape {
+        shape_petioles(cloud, weights, cfg, &dist, &stem_pts, &tree, &mut labels);
+    }
+    let pet: Vec<usize> = (0..n).filter(|&i| labels[i] == LABEL_PETIOLE).collect();
+    let leaf: Vec<usize> = (0..n).filter(|&i| labels[i] == LABEL_LEAF).collect();
     let mut stem_points = 0;
     for i in 0..n {
         if labels[i] == LABEL_STEM {
@@ -182,6 +257,58 @@ pub fn segment_organs(
         stem_points,
         petioles,
         leaves,
+        fruits,
+    }
+}
+
+/// The `Shape` petiole rule: relabels leaf points of thin, long, stem-attached groups as petiole.
+fn shape_petioles(
+    cloud: &Cloud,
+    weights: Option<&[u32]>,
+    cfg: &SegmentConfig,
+    stem_dist: &[f64],
+    stem_pts: &[nalgebra::Point3<f32>],
+    stem_tree: &KdIndex,
+    labels: &mut [u8],
+) {
+    let pts = cloud.points();
+    let kd = KdIndex::build(pts);
+    let shapes = local_shapes(pts, &kd, cfg.shape_radius_m);
+    let thin: Vec<usize> = (0..pts.len())
+        .filter(|&i| labels[i] == LABEL_LEAF && shapes[i].is_thin(cfg.thin_cross_m))
+        .collect();
+    for (c, _) in weighted_clusters(cloud, &thin, weights, cfg.tol_org_m, 1) {
+        let Some(&closest) = c
+            .iter()
+            .min_by(|&&a, &&b| stem_dist[a].total_cmp(&stem_dist[b]))
+        else {
+            continue;
+        };
+        if stem_dist[closest] > cfg.petiole_attach_m {
+            continue;
+        }
+        let Some(p) = pca(c.iter().map(|&i| &pts[i])) else {
+            continue;
+        };
+        let a = p.axes[0];
+        let (lo, hi) = c
+            .iter()
+            .map(|&i| (to64(&pts[i]) - p.mean).dot(&a))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+                (l.min(v), h.max(v))
+            });
+        // Radiating from the stem: the main axis points from the attachment to the centroid
+        // (a blade edge passing in front of the stem runs across that direction).
+        let radial = stem_tree.nearest(&pts[closest]).map_or(0.0, |(s, _)| {
+            (p.mean - to64(&stem_pts[s]))
+                .try_normalize(1e-9)
+                .map_or(0.0, |d| d.dot(&a).abs())
+        });
+        if hi - lo >= cfg.petiole_min_length_m && radial >= cfg.petiole_min_radial {
+            for &i in &c {
+                labels[i] = LABEL_PETIOLE;
+            }
+        }
     }
 }
 

@@ -50,6 +50,11 @@ pub struct SynthPlantParams {
     pub stem_gap_m: Option<(f64, f64)>,
     /// Give the cloud an RGB channel (green organs, red/white clutter).
     pub color: bool,
+    /// Extra leaf blades (label leaf, no petiole, instance `n_nodes + 1 + j`) hanging upright
+    /// 3 cm in front of the stem (towards -y, the robot side) with their centre at these z:
+    /// leaves of other nodes that hide the stem, as in the simulated melons. Combine with
+    /// `stem_gap_m` to remove the stem behind a blade.
+    pub occluding_leaf_z_m: Vec<f64>,
 }
 
 impl SynthPlantParams {
@@ -92,6 +97,7 @@ impl Default for SynthPlantParams {
             clutter_points: 0,
             stem_gap_m: None,
             color: true,
+            occluding_leaf_z_m: Vec::new(),
         }
     }
 }
@@ -240,6 +246,20 @@ impl SynthPlant {
                 let q = center + radial * x + side * y + Vector3::z() * dz;
                 let rgb = jitter(&mut rng, [112, 160, 40]);
                 push(&mut cloud, &mut rng, q, rgb, LABEL_LEAF, k as u32 + 1);
+            }
+        }
+        for (j, &zc) in p.occluding_leaf_z_m.iter().enumerate() {
+            let center = stem_axis(p, zc) - Vector3::y() * 0.03;
+            for _ in 0..n_leaf {
+                let r = p.leaf_radius_m * rng.uniform().sqrt();
+                let a = rng.uniform() * std::f64::consts::TAU;
+                let (x, z) = (r * a.cos(), r * a.sin());
+                let rr = r / p.leaf_radius_m.max(1e-9);
+                let dy = -0.15 * p.leaf_radius_m * rr * rr;
+                let q = center + Vector3::new(x, dy, z);
+                let rgb = jitter(&mut rng, [112, 160, 40]);
+                let inst = (n_nodes + 1 + j) as u32;
+                push(&mut cloud, &mut rng, q, rgb, LABEL_LEAF, inst);
             }
         }
         for i in 0..p.clutter_points {

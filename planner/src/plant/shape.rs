@@ -1,0 +1,57 @@
+//! Local shape descriptors of a (voxel-downsampled) plant cloud, not in the thesis: the PCA of
+//! every point's neighbourhood (ALGORITHMS.md §3.5 applied per point). Used by the shape-based
+//! petiole rule of the organ segmentation (§3.12 extension) and by SEA's stem-likeness score
+//! (§3.8 extension).
+//!
+//! For a neighbourhood of radius `r`: a petiole or stem seen by the camera is a thin tube, so its
+//! points spread along one axis and only by about the tube radius across it (`sqrt(lambda_2)`
+//! ~ 1–3 mm); a leaf blade is a sheet, which spreads by ~`r/2` in two directions.
+
+use crate::pca::pca;
+use crate::spatial::KdIndex;
+use nalgebra::{Point3, Vector3};
+
+/// Shape of one point's neighbourhood.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LocalShape {
+    /// `sqrt` of the three PCA eigenvalues, descending (spread along/across the main axis), m.
+    pub sigma_m: [f64; 3],
+    /// First principal axis (unit; sign arbitrary). Zero for fewer than 3 neighbours.
+    pub axis: Vector3<f64>,
+    /// Number of neighbours (including the point).
+    pub n: usize,
+}
+
+impl LocalShape {
+    /// Thin and elongated: spread across the main axis at most `max_cross_m`, and the main
+    /// spread at least twice that.
+    pub fn is_thin(&self, max_cross_m: f64) -> bool {
+        self.n >= 3 && self.sigma_m[1] <= max_cross_m && self.sigma_m[0] >= 2.0 * self.sigma_m[1]
+    }
+}
+
+/// Local PCA over the points within `radius_m` of every point of `points` (searched in `kd`,
+/// built over `points`).
+pub fn local_shapes(points: &[Point3<f32>], kd: &KdIndex, radius_m: f64) -> Vec<LocalShape> {
+    let mut nbrs = Vec::with_capacity(64);
+    points
+        .iter()
+        .map(|q| {
+            nbrs.clear();
+            kd.within(q, radius_m as f32, &mut nbrs);
+            let n = nbrs.len();
+            match pca(nbrs.iter().map(|&i| &points[i])).filter(|_| n >= 3) {
+                Some(p) => LocalShape {
+                    sigma_m: p.values.map(f64::sqrt),
+                    axis: p.axes[0],
+                    n,
+                },
+                None => LocalShape {
+                    sigma_m: [0.0; 3],
+                    axis: Vector3::zeros(),
+                    n,
+                },
+            }
+        })
+        .collect()
+}

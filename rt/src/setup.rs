@@ -207,6 +207,11 @@ pub fn planner_settings(
         a.sea.d_th_m = s.d_th_m;
         a.sea.g_th = s.g_th;
         a.sea.d_ip_m = s.d_ip_m;
+        a.sea.d_gain_half_width_m = s.d_gain_half_width_m;
+        a.sea.shape_radius_m = s.shape_radius_m;
+        a.sea.sheet_cross_m = s.sheet_cross_m;
+        a.sea.axis_start_radius_m = s.axis_start_radius_m;
+        a.sea.axis_max_offset_m = s.axis_max_offset_m;
         a.occlusion.d_adj_start_m = s.d_adj_start_m;
         a.occlusion.d_adj_step_m = s.d_adj_step_m;
         a.occlusion.d_adj_max_m = s.d_adj_max_m;
@@ -219,6 +224,13 @@ pub fn planner_settings(
         a.segment.r_pet_u_m = g.r_pet_u_m;
         a.segment.tol_org_m = g.tol_org_m;
         a.segment.min_org_points = g.min_org as usize;
+        a.segment.petiole_rule = g.petiole_rule;
+        a.segment.shape_radius_m = g.shape_radius_m;
+        a.segment.thin_cross_m = g.thin_cross_m;
+        a.segment.petiole_min_length_m = g.petiole_min_length_m;
+        a.segment.petiole_attach_m = g.petiole_attach_m;
+        a.segment.petiole_min_radial = g.petiole_min_radial;
+        a.segment.fruit = g.fruit;
     }
     let v = &p.viewpoints;
     let s1 = &cfg.stage1;

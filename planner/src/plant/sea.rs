@@ -41,7 +41,7 @@ pub struct SeaConfig {
     pub d_ip_m: f64,
     /// Not in the thesis (0 = off = thesis): radius of the local PCA ([`crate::plant::shape`])
     /// that marks sheet-like `P_d1` points — `sqrt(lambda_2) > sheet_cross_m`, i.e. leaf blade
-    /// — which chains may not step on and densification does not add. The thesis lets a chain
+    /// — which chains may not step on (densification is unchanged). The thesis lets a chain
     /// climb any point, so with a large `d_adj` it runs up a leaf edge; stems and petioles are
     /// tubes (`sqrt(lambda_2)` ~ 2–3.5 mm at 11 mm), blades sheets (~4–6 mm).
     pub shape_radius_m: f64,

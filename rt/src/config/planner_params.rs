@@ -4,6 +4,8 @@
 //! names carry units and follow the §4 symbols. Defaults are the §4 values.
 
 use super::validate::Validator;
+use planner::plant::fruit::FruitConfig;
+use planner::plant::segment::PetioleRule;
 use serde::{Deserialize, Serialize};
 
 /// `[planner]`: all algorithm parameters.
@@ -121,6 +123,16 @@ pub struct SeaConfig {
     pub max_chains: u64,
     /// Adapt lengths to the estimated stem thickness (not in the thesis).
     pub adapt_to_stem: bool,
+    /// Not in the thesis (0 = off): local-PCA radius marking sheet-like (leaf) points that SEA
+    /// chains may not use (`planner::plant::SeaConfig::shape_radius_m`).
+    pub shape_radius_m: f64,
+    /// Cross spread `sqrt(lambda_2)` above which a point is sheet-like.
+    pub sheet_cross_m: f64,
+    /// Not in the thesis (0 = off): extra SEA start points near the root axis at any height.
+    pub axis_start_radius_m: f64,
+    /// Not in the thesis (0 = off): candidates farther than this (mean) from the root axis
+    /// score 0.
+    pub axis_max_offset_m: f64,
 }
 
 impl Default for SeaConfig {
@@ -141,6 +153,10 @@ impl Default for SeaConfig {
             length_scale: 1.0,
             max_chains: 0,
             adapt_to_stem: false,
+            shape_radius_m: 0.011,
+            sheet_cross_m: 0.004,
+            axis_start_radius_m: 0.05,
+            axis_max_offset_m: 0.05,
         }
     }
 }
@@ -221,6 +237,21 @@ pub struct SegmentationConfig {
     pub tol_org_m: f64,
     /// `min_org`: minimum organ cluster size.
     pub min_org: u32,
+    /// `"shell"` (thesis: distance to the stem) or `"shape"` (thin, long, stem-attached
+    /// structures; not in the thesis), see `planner::plant::segment::PetioleRule`.
+    pub petiole_rule: PetioleRule,
+    /// Shape rule: local-PCA neighbourhood radius.
+    pub shape_radius_m: f64,
+    /// Shape rule: max cross spread `sqrt(lambda_2)` of a thin (petiole-like) point.
+    pub thin_cross_m: f64,
+    /// Shape rule: minimum petiole length.
+    pub petiole_min_length_m: f64,
+    /// Shape rule: maximum distance of a petiole from the stem.
+    pub petiole_attach_m: f64,
+    /// Shape rule: min `|cos|` between a petiole's axis and its stem-to-centroid direction.
+    pub petiole_min_radial: f64,
+    /// Fruit detection by sphere voting (not in the thesis; `max_radius_m = 0` = off).
+    pub fruit: FruitConfig,
 }
 
 impl Default for SegmentationConfig {
@@ -230,6 +261,13 @@ impl Default for SegmentationConfig {
             r_pet_u_m: 0.08,
             tol_org_m: 0.01,
             min_org: 50,
+            petiole_rule: PetioleRule::Shape,
+            shape_radius_m: 0.011,
+            thin_cross_m: 0.003,
+            petiole_min_length_m: 0.02,
+            petiole_attach_m: 0.05,
+            petiole_min_radial: 0.5,
+            fruit: FruitConfig::default(),
         }
     }
 }
@@ -286,6 +324,10 @@ impl PlannerConfig {
             v.range_f("eta_sp_th", s.eta_sp_th, 0.0, 1.0);
             v.positive_f("d_gain_half_width_m", s.d_gain_half_width_m, 1.0);
             v.positive_f("length_scale", s.length_scale, 100.0);
+            v.range_f("shape_radius_m", s.shape_radius_m, 0.0, 0.5);
+            v.range_f("sheet_cross_m", s.sheet_cross_m, 0.0, 0.5);
+            v.range_f("axis_start_radius_m", s.axis_start_radius_m, 0.0, 2.0);
+            v.range_f("axis_max_offset_m", s.axis_max_offset_m, 0.0, 2.0);
         });
         v.section("occlusion", |v| {
             let o = &self.occlusion;
@@ -328,6 +370,20 @@ impl PlannerConfig {
             }
             v.positive_f("tol_org_m", s.tol_org_m, 0.5);
             v.range("min_org", s.min_org, 1, 1_000_000);
+            v.positive_f("shape_radius_m", s.shape_radius_m, 0.5);
+            v.positive_f("thin_cross_m", s.thin_cross_m, 0.5);
+            v.range_f("petiole_min_length_m", s.petiole_min_length_m, 0.0, 2.0);
+            v.positive_f("petiole_attach_m", s.petiole_attach_m, 2.0);
+            v.range_f("petiole_min_radial", s.petiole_min_radial, 0.0, 1.0);
+            let f = &s.fruit;
+            v.range_f("fruit.max_radius_m", f.max_radius_m, 0.0, 1.0);
+            if f.max_radius_m > 0.0 {
+                v.range_f("fruit.min_radius_m", f.min_radius_m, 0.0, f.max_radius_m);
+                v.positive_f("fruit.fit_radius_m", f.fit_radius_m, 0.5);
+                v.positive_f("fruit.max_residual_m", f.max_residual_m, 0.1);
+                v.positive_f("fruit.vote_tolerance_m", f.vote_tolerance_m, 0.5);
+                v.positive_f("fruit.shell_m", f.shell_m, 0.5);
+            }
         });
     }
 }

@@ -297,8 +297,8 @@ fn segmentation_labels_95_percent_and_counts_every_node() {
 /// Issue 6: a blade hangs in front of the stem base and the stem behind it is missing (as on the
 /// simulated melons, where the thesis SEA then starts every chain on a leaf and the shell rule
 /// labels the blade parts near the stem as petiole). The default segmentation (shape-based
-/// petioles, sheet-avoiding SEA with root-axis start points) must still find the stem, label
-/// >= 95 % of the points (the thesis configuration, printed alongside, gets ~88 %) and count the
+/// petioles, sheet-avoiding SEA with root-axis start points) must still find the stem, label at
+/// least 95 % of the points (the thesis configuration, printed alongside, gets ~88 %) and count the
 /// nodes to within one.
 #[test]
 fn segmentation_survives_a_leaf_hiding_the_stem_base() {

@@ -85,7 +85,7 @@ pub fn fit_sphere(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64, f64)> {
     let x = a.cholesky()?.solve(&b);
     let c = Vector3::new(x[0], x[1], x[2]);
     let r2 = x[3] + c.norm_squared();
-    if !(r2 > 0.0) {
+    if r2.is_nan() || r2 <= 0.0 {
         return None;
     }
     let r = r2.sqrt();

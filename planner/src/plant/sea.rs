@@ -399,7 +399,7 @@ impl StemExtractor {
             chain_pts.extend(chain.iter().map(|&j| pts[j]));
             let gen = m as u32 + 1;
             let mut dense = densify_stamped(
-                &chain_pts, pts, &index.kd, cfg.d_ip_m, None, &mut stamp, gen, &mut nbrs,
+                &chain_pts, pts, &index.kd, cfg.d_ip_m, &mut stamp, gen, &mut nbrs,
             );
             for &j in &chain {
                 if stamp[j] != gen {
@@ -499,7 +499,7 @@ pub fn densify(
 ) -> Vec<usize> {
     let mut stamp = vec![0u32; cloud.len()];
     let mut nbrs = Vec::new();
-    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, None, &mut stamp, 1, &mut nbrs);
+    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, &mut stamp, 1, &mut nbrs);
     v.sort_unstable();
     v
 }
@@ -509,7 +509,6 @@ fn densify_stamped(
     cloud: &[Point3<f32>],
     kd: &KdIndex,
     d_ip_m: f64,
-    mask: Option<&[bool]>,
     stamp: &mut [u32],
     gen: u32,
     nbrs: &mut Vec<usize>,
@@ -525,7 +524,7 @@ fn densify_stamped(
         nbrs.clear();
         kd.within(&to32(&mid), (len2.sqrt() * 0.5 + d_ip_m) as f32, nbrs);
         for &q in nbrs.iter() {
-            if stamp[q] == gen || mask.is_some_and(|m| !m[q]) {
+            if stamp[q] == gen {
                 continue;
             }
             let qp = to64(&cloud[q]);

@@ -22,6 +22,9 @@ pub struct ArmState {
     pub project_running: bool,
     /// Highest completed motion tag (`QueueTag`); 0 = none yet.
     pub completed_tag: u32,
+    /// Highest motion tag the controller rejected for good (Listen Node `ERROR`, or `CPERR`
+    /// beyond the retry cap): that motion will never complete; 0 = none.
+    pub failed_tag: u32,
 }
 
 /// Commands the control process sends to the arm.

@@ -450,6 +450,60 @@ fn s5_s6_s7_mission_protocol_faults_are_counted_and_the_mission_goes_on() {
     );
 }
 
+/// Scenario 6 at mission level, the other branch: the Listen Node answers a motion script with
+/// `ERROR` (script rejected, not executed). The driver does not resend it and marks its tag
+/// failed (`ArmState::failed_tag`); the mission reacts in the next tick with the configured
+/// motion-failure reaction (here `abort_plant`) instead of waiting out the 30 s motion timeout.
+#[test]
+fn s6d_mission_listen_node_error_aborts_the_plant_at_once() {
+    use hil_tests::{Fault, FaultEvent, FaultPlan};
+    let mut cfg = loopback_config(1);
+    cfg.executor.bare_sleep_baseline_ticks = 0;
+    cfg.watchdogs.ugv_feedback.limit_ms = 400;
+    cfg.watchdogs.motion_timeout.reaction = rt::config::WatchdogReaction::AbortPlant;
+    let mut req = RunRequest::new(cfg, out_dir("s6d-mission"));
+    // From 5 s on (the UGV is driving to the first board), the next motion script is rejected.
+    req.loopback_faults.tm = FaultPlan {
+        events: vec![FaultEvent::at(5000, Fault::ListenNodeError).times(1)],
+    };
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let f = |k: &str| res.report.faults.get(k).copied().unwrap_or(0);
+    assert!(
+        f("tm5.ln_commands_failed") >= 1,
+        "the rejected script is counted"
+    );
+    assert_eq!(f("tm5.ln_resends"), 0, "an ERROR is not resent");
+    let ph = phases(&recs);
+    let rejected: Vec<_> = ph
+        .iter()
+        .filter(|(_, _, n)| *n == rt::telemetry::Note::ArmCommandRejected)
+        .collect();
+    assert_eq!(rejected.len(), 1, "one rejection reacted to: {rejected:?}");
+    assert!(
+        !ph.iter()
+            .any(|(_, _, n)| *n == rt::telemetry::Note::MotionTimeout),
+        "no motion timeout"
+    );
+    let p = &res.report.plants[0];
+    eprintln!(
+        "plant: {:?} {} at {:?}",
+        p.status, p.status_detail, rejected[0].0
+    );
+    assert_eq!(p.status, PlantOutcome::DriverFault, "{}", p.status_detail);
+    // The rejection is seen within a few seconds of the fault, far inside the 30 s timeout.
+    assert!(
+        rejected[0].0 < Duration::from_secs(20),
+        "reacted at {:?}",
+        rejected[0].0
+    );
+    assert_eq!(
+        res.report.plants.len(),
+        1,
+        "the plant is reported, not lost"
+    );
+}
+
 /// Scenario 8: the camera returns empty frames from the second Stage-1 capture on. Stage 1
 /// ends per the thesis rule (empty cloud, §3.14) and the plant is reported `incomplete`, not
 /// lost; the empty frames are visible in the log.

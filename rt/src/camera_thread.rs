@@ -17,19 +17,34 @@ pub trait FrameSource: Send {
 
 /// Camera fault injection (issue 7 scenario 8): frames captured inside one of the windows
 /// (mission-clock `[from, until)`) come back with no points, as a depth camera with no valid
-/// depth would deliver them.
+/// depth would deliver them; and, with `empty_prob` > 0 (`[sim] empty_frame_prob`), each
+/// capture is empty with that probability, decided by a hash of `(seed, capture time)` so a
+/// run and its replay agree.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct CameraFaults {
     pub empty_windows: Vec<(Duration, Duration)>,
+    pub empty_prob: f64,
+    pub seed: u64,
 }
 
 impl CameraFaults {
     pub fn is_empty(&self) -> bool {
-        self.empty_windows.is_empty()
+        self.empty_windows.is_empty() && self.empty_prob <= 0.0
     }
     fn empty_at(&self, t: Duration) -> bool {
         self.empty_windows.iter().any(|(a, b)| t >= *a && t < *b)
+            || (self.empty_prob > 0.0
+                && unit_hash(self.seed, t.as_nanos() as u64) < self.empty_prob)
     }
+}
+
+/// SplitMix64 finaliser of `(seed, x)` mapped to [0, 1).
+fn unit_hash(seed: u64, x: u64) -> f64 {
+    let mut z = seed ^ x.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
 }
 
 /// A [`FrameSource`] with [`CameraFaults`] applied.
@@ -64,6 +79,7 @@ impl<C: DepthCamera> FrameSource for CameraSource<C> {
     }
 }
 use std::sync::atomic::Ordering;
+
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -126,4 +142,29 @@ pub fn spawn_camera(
     std::thread::Builder::new()
         .name("camera".into())
         .spawn(move || run_camera(camera, links, pool))
+}
+
+#[cfg(test)]
+mod fault_tests {
+    use super::*;
+
+    #[test]
+    fn empty_frame_probability_is_deterministic_and_near_p() {
+        let f = CameraFaults {
+            empty_prob: 0.25,
+            seed: 7,
+            ..Default::default()
+        };
+        let n = 4000;
+        let hits = (0..n)
+            .filter(|i| f.empty_at(Duration::from_millis(33 * i)))
+            .count();
+        assert!((800..1200).contains(&hits), "{hits} of {n}");
+        let again = (0..n)
+            .filter(|i| f.empty_at(Duration::from_millis(33 * i)))
+            .count();
+        assert_eq!(hits, again);
+        assert!(!CameraFaults::default().empty_at(Duration::from_secs(1)));
+        assert!(CameraFaults::default().is_empty() && !f.is_empty());
+    }
 }

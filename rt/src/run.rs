@@ -243,12 +243,17 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     log.log(Record::EffectiveConfig(
         cfg.to_toml_string().unwrap_or_default(),
     ));
-    let source = if req.camera_faults.is_empty() {
+    let mut camera_faults = req.camera_faults;
+    if cfg.hal != HalKind::Real && cfg.sim.empty_frame_prob > 0.0 {
+        camera_faults.empty_prob = cfg.sim.empty_frame_prob;
+        camera_faults.seed = cfg.sim.seed;
+    }
+    let source = if camera_faults.is_empty() {
         rig.camera
     } else {
         Box::new(FaultyCamera {
             inner: rig.camera,
-            faults: req.camera_faults,
+            faults: camera_faults,
         })
     };
     let camera = spawn_camera(source, links.clone(), pool.clone())?;

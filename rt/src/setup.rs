@@ -323,5 +323,12 @@ pub fn hal_sim_config(cfg: &Config) -> hal::sim::SimConfig {
     h.plant.height_range_m = s.plant_height_m;
     h.camera.width = s.camera_width;
     h.camera.height = s.camera_height;
+    h.camera.sigma_disparity_px *= s.depth_noise_scale;
+    h.markers.sigma_pos_ref_m *= s.marker_noise_scale;
+    h.markers.sigma_rot_ref_rad *= s.marker_noise_scale;
+    h.markers.bias_ref_m *= s.marker_noise_scale;
+    if !s.occluding_leaves {
+        h.plant.front_leaf_prob = 0.0;
+    }
     h
 }

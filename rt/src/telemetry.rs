@@ -34,6 +34,8 @@ pub enum Note {
     ArmFault,
     UgvFault,
     MotionTimeout,
+    /// The arm controller rejected the awaited motion for good (`ArmState::failed_tag`).
+    ArmCommandRejected,
     IkInfeasible {
         view: u16,
     },

@@ -10,7 +10,10 @@ use rt::telemetry::Telemetry;
 
 #[test]
 fn petiole_approach_reaches_the_touch_pose_and_is_reported() {
-    let mut cfg = common::test_config(1, 1);
+    // Seed 3: a plant with a petiole segmented above min_height_m at the test camera's 212x120
+    // (with the shape petiole rule, seeds 1 and 2 segment none there: the approach reports
+    // NoPetiole, which is the documented outcome, not what this test is about).
+    let mut cfg = common::test_config(1, 3);
     cfg.mission.petiole_approach.enabled = true;
     let res = common::run_quiet(cfg.clone(), common::out_dir("approach"), None);
     let p = &res.report.plants[0];

@@ -143,6 +143,7 @@ impl Arm for SimArm {
             error: self.error,
             project_running: true,
             completed_tag: self.completed_tag,
+            failed_tag: 0,
         })
     }
 

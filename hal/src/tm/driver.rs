@@ -171,6 +171,7 @@ impl Default for TmStatus {
                 error: false,
                 project_running: false,
                 completed_tag: 0,
+                failed_tag: 0,
             },
             has_sample: false,
             block: StatusBlock::default(),
@@ -674,9 +675,11 @@ fn fail(
         tags.retain(|(t, _)| *t != s.tag);
     }
     let pending = tags.len() as u8;
+    let tag = s.tag;
     io.update(|st| {
         st.last_failure = Some(e);
         st.pending_tags = pending;
+        st.arm.failed_tag = st.arm.failed_tag.max(tag);
     });
 }
 

@@ -54,7 +54,8 @@ impl Default for FilterConfig {
             saturation: [0.15, 1.0],
             value: [0.15, 1.0],
             roi_half_x_m: 0.20,
-            roi_half_y_m: 0.20,
+            // Thesis 0.20; the simulated platform's far-side row stands ~0.2 m behind the plant.
+            roi_half_y_m: 0.15,
             roi_z_m: [0.0, 1.56],
             tol_ece_m: 0.01,
             n_noise: 100,

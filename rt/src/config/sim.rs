@@ -13,11 +13,9 @@ pub struct SimConfig {
     pub plants: u32,
     /// Slot spacing along the row.
     pub plant_spacing_m: f64,
-    /// Distance from the UGV path to the plant row.
-    pub row_offset_m: f64,
     /// Plant heights are drawn from this range.
     pub plant_height_m: [f64; 2],
-    /// Give plants leaves that occlude the stem (the Stage-2 case).
+    /// Give plants leaves in front of the stem (the Stage-2 case); `false` = none in front.
     pub occluding_leaves: bool,
     /// Simulated camera resolution (D435 depth mode).
     pub camera_width: u32,
@@ -36,7 +34,6 @@ impl Default for SimConfig {
             seed: 1,
             plants: 8,
             plant_spacing_m: 0.5,
-            row_offset_m: 0.6,
             plant_height_m: [0.55, 0.75],
             occluding_leaves: true,
             camera_width: 424,
@@ -52,7 +49,6 @@ impl SimConfig {
     pub(crate) fn validate(&self, v: &mut Validator) {
         v.range("plants", self.plants, 1, 1000);
         v.positive_f("plant_spacing_m", self.plant_spacing_m, 10.0);
-        v.positive_f("row_offset_m", self.row_offset_m, 3.0);
         v.range_arr("plant_height_m", &self.plant_height_m, 0.05, 3.0);
         if self.plant_height_m[0] > self.plant_height_m[1] {
             v.fail(

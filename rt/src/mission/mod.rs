@@ -125,6 +125,8 @@ pub struct Mission {
     odom_start: Option<f64>,
     /// Odometry of the last stop (plant or search); a search stop is made `search_gap_m` on.
     search_from_odom: Option<f64>,
+    /// Motion tag whose rejection was already reacted to (once per tag).
+    rejected_tag_seen: u32,
     /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
     stop_at_odom: Option<f64>,
     /// Drive direction towards `stop_at_odom`: +1 along the row, -1 backing up to a marker that
@@ -220,6 +222,7 @@ impl Mission {
             move_done_at: None,
             odom_start: None,
             search_from_odom: None,
+            rejected_tag_seen: 0,
             stop_at_odom: None,
             drive_dir: 1.0,
             pending_shift_m: 0.0,
@@ -408,14 +411,34 @@ impl Mission {
             let at = *self.move_done_at.get_or_insert(now);
             return now >= at + self.p.settle;
         }
+        let rejected = self
+            .arm
+            .is_some_and(|a| self.move_tag != 0 && a.failed_tag >= self.move_tag);
+        if rejected && self.rejected_tag_seen != self.move_tag {
+            self.rejected_tag_seen = self.move_tag;
+            // The controller refused this motion for good (ERROR, or CPERR beyond the driver's
+            // retry cap): react now, as to a motion timeout, instead of waiting it out.
+            self.move_since = now;
+            self.motion_failed(now, io, Note::ArmCommandRejected);
+            return false;
+        }
         if now > self.move_since + self.move_timeout {
+            self.motion_failed(now, io, Note::MotionTimeout);
+        }
+        false
+    }
+
+    /// A motion that will not complete (timed out or rejected): the configured reaction
+    /// (`[watchdogs.motion_timeout]`).
+    fn motion_failed(&mut self, now: Duration, io: &mut Io, note: Note) {
+        {
             match self.p.motion_timeout_reaction {
                 Reaction::SafeStop | Reaction::Pause => {
-                    self.safe_stop(now, io, SafeCause::Fault, Note::MotionTimeout)
+                    self.safe_stop(now, io, SafeCause::Fault, note)
                 }
                 Reaction::AbortPlant => {
                     let _ = io.arm.command(ArmCommand::StopAndClear);
-                    self.fail_plant(now, io, PlantStatus::DriverFault, Note::MotionTimeout);
+                    self.fail_plant(now, io, PlantStatus::DriverFault, note);
                 }
                 Reaction::Log => {
                     self.move_since = now;
@@ -426,13 +449,12 @@ impl Mission {
                             plant: self.cur.map(|c| c.idx),
                             marker_id: self.cur.map(|c| c.marker_id),
                             phase: self.phase,
-                            note: Note::MotionTimeout,
+                            note,
                         },
                     );
                 }
             }
         }
-        false
     }
 
     fn camera_pose(&self, q: &Joints) -> Isometry3<f64> {

@@ -438,6 +438,105 @@ fn nn_tree_matches_brute_force_with_ties() {
     assert!(bad.is_empty() && bad.nearest(&Point3::origin()).is_none());
 }
 
+/// `NnTree::nearest_batch` on 1, 2 and 3 threads equals brute force (same tie rule) per query,
+/// in query order.
+fn check_nn_batch(pts: &[Point3<f32>], queries: &[Point3<f32>]) {
+    let t = NnTree::build(pts);
+    let want: Vec<Option<(u32, f32)>> = queries
+        .iter()
+        .map(|q| {
+            brute_sorted(pts, &[q.x, q.y, q.z])
+                .first()
+                .map(|&(d2, id)| (id, d2))
+        })
+        .collect();
+    let mut out = vec![Some((7, 7.0))];
+    for threads in [1, 2, 3] {
+        t.nearest_batch(queries, &mut out, threads);
+        assert_eq!(out.len(), queries.len());
+        for (j, (got, want)) in out.iter().zip(&want).enumerate() {
+            assert_eq!(got, want, "query {j} {:?}, {threads} threads", queries[j]);
+        }
+    }
+}
+
+/// Points with coordinates on a grid of `step` (many exact ties), from small integer triples.
+fn grid_points(c: &[(i32, i32, i32)], step: f32) -> Vec<Point3<f32>> {
+    c.iter()
+        .map(|&(x, y, z)| Point3::new(x as f32 * step, y as f32 * step, z as f32 * step))
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    /// Batch queries on tie-heavy grid clouds (duplicates included), queries on and off the
+    /// grid, including a dense block of queries (several chunks, long warm-start runs).
+    #[test]
+    fn nn_batch_equals_brute_force_prop(
+        coords in proptest::collection::vec((0i32..10, 0i32..10, 0i32..4), 0..300),
+        qs in proptest::collection::vec((-2i32..22, -2i32..22, -2i32..10), 0..200),
+        dense in 0usize..3000,
+    ) {
+        let pts = grid_points(&coords, 0.25);
+        let mut queries = grid_points(&qs, 0.125);
+        queries.extend((0..dense).map(|i| {
+            let f = i as f32;
+            Point3::new((f * 0.37) % 2.6 - 0.1, (f * 0.011) % 2.6, (f * 0.173) % 1.1)
+        }));
+        check_nn_batch(&pts, &queries);
+    }
+
+    /// Degenerate clouds: all points equal, or collinear (with duplicates).
+    #[test]
+    fn nn_batch_degenerate_clouds_prop(
+        n in 1usize..200,
+        along in proptest::collection::vec(0i32..6, 1..200),
+        qs in proptest::collection::vec((-3i32..9, -3i32..3, -3i32..3), 1..120),
+    ) {
+        let queries = grid_points(&qs, 0.5);
+        check_nn_batch(&vec![Point3::new(0.5, -0.25, 2.0); n], &queries);
+        let line: Vec<Point3<f32>> = along
+            .iter()
+            .map(|&k| Point3::new(k as f32, 2.0 * k as f32, -(k as f32)))
+            .collect();
+        check_nn_batch(&line, &queries);
+    }
+}
+
+#[test]
+fn nn_batch_edge_cases() {
+    // Empty queries, empty tree, all-non-finite tree.
+    let c = random_cloud(500, 0.5, 40);
+    let t = NnTree::build(c.points());
+    let mut out = vec![None; 3];
+    t.nearest_batch(&[], &mut out, 2);
+    assert!(out.is_empty());
+    let q = random_cloud(10, 0.5, 41);
+    NnTree::build(&[]).nearest_batch(q.points(), &mut out, 2);
+    assert_eq!(out, vec![None; 10]);
+    NnTree::build(&[Point3::new(f32::NAN, 0.0, 0.0)]).nearest_batch(q.points(), &mut out, 1);
+    assert_eq!(out, vec![None; 10]);
+    // Non-finite and far-away queries among ordinary ones answer as `nearest_sq` does.
+    let mut qs = random_cloud(5000, 0.6, 42).points().to_vec();
+    qs[10] = Point3::new(f32::NAN, 0.0, 0.0);
+    qs[11] = Point3::new(f32::INFINITY, 0.0, 0.0);
+    qs[12] = Point3::new(1e30, -1e30, 0.0);
+    qs[13] = Point3::new(0.0, f32::NEG_INFINITY, f32::INFINITY);
+    t.nearest_batch(&qs, &mut out, 2);
+    for (q, got) in qs.iter().zip(&out) {
+        assert_eq!(*got, t.nearest_sq(&[q.x, q.y, q.z]), "{q:?}");
+    }
+    // Random cloud with non-finite points mixed in, queries in and around it.
+    let mut pts = random_cloud(3000, 0.5, 43).points().to_vec();
+    pts[5] = Point3::new(0.0, f32::NAN, 0.0);
+    pts[6] = Point3::new(f32::INFINITY, 0.0, 0.0);
+    let qs = random_cloud(4000, 0.7, 44);
+    check_nn_batch(&pts, qs.points());
+    // A tree with one leaf (depth 0).
+    check_nn_batch(&pts[..9], qs.points());
+}
+
 #[test]
 fn nn_tree_agrees_with_kiddo_on_the_benchmark_plant() {
     let c = core_common::bench_plant(20_000, 0.001, 3);
@@ -445,7 +544,7 @@ fn nn_tree_agrees_with_kiddo_on_the_benchmark_plant() {
     let t = NnTree::build(c.points());
     let k = KdIndex::build(c.points());
     let mut batch = Vec::new();
-    t.nearest_batch(moved.points(), &mut batch);
+    t.nearest_batch(moved.points(), &mut batch, 2);
     for (q, b) in moved.points().iter().zip(&batch) {
         let (i, d) = t.nearest(q).unwrap();
         let (_, dk) = k.nearest(q).unwrap();

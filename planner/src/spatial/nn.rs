@@ -14,7 +14,17 @@
 //! * search: iterative depth-first descent with an explicit stack and the exact per-axis cell
 //!   offset bound (Arya & Mount's incremental distance); optional hints (e.g. the previous
 //!   answer) and a search radius tighten the bound from the start;
-//! * the build runs its two top subtrees on two threads (the tree does not depend on that).
+//! * the build runs its two top subtrees on two threads (the tree does not depend on that);
+//! * **batch 1-NN** ([`NnTree::nearest_batch`]): queries are searched in Morton order over the
+//!   tree's bounding cube (radix sort inside the call, answers returned in query order), each
+//!   search warm-started from the previous answer's leaf: that leaf's best point gives a true
+//!   upper bound `u` of the answer's `f32` squared distance, and the search starts at the
+//!   deepest ancestor of that leaf whose cell (stored per internal node) contains the query
+//!   with `f32` squared gaps to all its bounding planes *above* `u`; every point outside that
+//!   cell is then farther than `u` (rounding is monotonic), so the answer, ties included, is
+//!   in its subtree. Chunks of the sorted queries are claimed by `threads` workers; answers
+//!   are exact, so they do not depend on the thread count. Trees for batch queries are best
+//!   built with [`BATCH_LEAF`] (larger leaves, fewer levels).
 //!
 //! **Exactness and ties.** Distances are the `f32` squared distance `dx*dx + dy*dy + dz*dz`
 //! (in that order, as in [`super::ece::within_tolerance`]). The cell bound is the same `f32`
@@ -26,9 +36,19 @@
 //! out of the tree (their indices are never returned).
 
 use nalgebra::Point3;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
-/// Target points per leaf (leaves hold between `LEAF / 2` and `LEAF` points).
+/// Target points per leaf of [`NnTree::build`] (leaves hold between `LEAF / 2` and `LEAF`
+/// points): suits the k-NN searches of ICP.
 pub const LEAF: usize = 16;
+
+/// Leaf size for 1-NN batch queries ([`NnTree::build_with_leaf`], [`NnTree::nearest_batch`]):
+/// fewer levels to descend, at the cost of longer (vectorised) leaf scans.
+pub const BATCH_LEAF: usize = 32;
+
+/// Queries per work chunk of [`NnTree::nearest_batch`] (claimed dynamically by the workers).
+const BATCH_CHUNK: usize = 2048;
 
 /// "No point" marker slot / index.
 pub const NONE: u32 = u32::MAX;
@@ -57,7 +77,13 @@ pub struct NnTree {
     coords: Vec<f32>,
     /// Input index per slot (`NONE` for padding).
     ids: Vec<u32>,
+    /// Cell of each internal node, `[lo x, lo y, lo z, hi x, hi y, hi z]` (infinite at the
+    /// root): the half-spaces of its ancestors' splits.
+    cells: Vec<[f32; 6]>,
     len: usize,
+    /// Bounding box minimum and `1023 / largest extent` (Morton keys of batch queries).
+    lo: [f32; 3],
+    morton_scale: f32,
 }
 
 impl std::fmt::Debug for NnTree {
@@ -191,6 +217,12 @@ struct Entry {
 impl NnTree {
     /// Builds the tree over the finite points of `points` (2 threads for large inputs).
     pub fn build(points: &[Point3<f32>]) -> Self {
+        Self::build_with_leaf(points, LEAF)
+    }
+
+    /// Builds the tree with leaves of at most `leaf` points (at least 1; see [`LEAF`],
+    /// [`BATCH_LEAF`]). Answers do not depend on the leaf size.
+    pub fn build_with_leaf(points: &[Point3<f32>], leaf: usize) -> Self {
         let items: Vec<Item> = points
             .iter()
             .enumerate()
@@ -200,13 +232,13 @@ impl NnTree {
                 id: i as u32,
             })
             .collect();
-        Self::from_items(items)
+        Self::from_items(items, leaf.max(1))
     }
 
-    fn from_items(mut items: Vec<Item>) -> Self {
+    fn from_items(mut items: Vec<Item>, leaf: usize) -> Self {
         let n = items.len();
         let mut depth = 0u32;
-        while n.div_ceil(1usize << depth) > LEAF {
+        while n.div_ceil(1usize << depth) > leaf {
             depth += 1;
         }
         let leaves = 1usize << depth;
@@ -218,6 +250,39 @@ impl NnTree {
         for (i, nd) in written {
             nodes[i] = nd;
         }
+        let mut cells = vec![[0.0f32; 6]; leaves.max(2)];
+        cells[1] = [
+            f32::NEG_INFINITY,
+            f32::NEG_INFINITY,
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+            f32::INFINITY,
+            f32::INFINITY,
+        ];
+        for i in 1..leaves / 2 {
+            let Node { split, axis } = nodes[i];
+            let a = axis as usize;
+            let mut l = cells[i];
+            let mut r = l;
+            l[a + 3] = split;
+            r[a] = split;
+            cells[2 * i] = l;
+            cells[2 * i + 1] = r;
+        }
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for it in &items {
+            for a in 0..3 {
+                lo[a] = lo[a].min(it.p[a]);
+                hi[a] = hi[a].max(it.p[a]);
+            }
+        }
+        let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
+        let morton_scale = if ext > 0.0 && ext.is_finite() {
+            1023.0 / ext
+        } else {
+            0.0
+        };
         let mut ranges = Vec::with_capacity(leaves);
         leaf_ranges(0, n, depth, &mut ranges);
         let mut coords = vec![f32::NAN; leaves * 3 * cap];
@@ -239,7 +304,10 @@ impl NnTree {
             cap,
             coords,
             ids,
+            cells,
             len: n,
+            lo,
+            morton_scale,
         }
     }
 
@@ -253,7 +321,10 @@ impl NnTree {
 
     /// Bytes of heap memory held.
     pub fn heap_bytes(&self) -> usize {
-        self.nodes.len() * std::mem::size_of::<Node>() + self.coords.len() * 4 + self.ids.len() * 4
+        self.nodes.len() * std::mem::size_of::<Node>()
+            + self.coords.len() * 4
+            + self.ids.len() * 4
+            + self.cells.len() * 24
     }
 
     #[inline]
@@ -309,18 +380,160 @@ impl NnTree {
     }
 
     /// Nearest points of many queries, `(input index, f32 squared distance)` each (`None` on an
-    /// empty tree), written to `out` in query order. Same answers as [`Self::nearest_sq`] per
-    /// query; faster on spatially coherent queries because each query starts from the previous
-    /// answer as a hint.
-    pub fn nearest_batch(&self, queries: &[Point3<f32>], out: &mut Vec<Option<(u32, f32)>>) {
+    /// empty tree), written to `out` in query order, on `threads` workers (0 = all cores).
+    /// Exactly the answers of [`Self::nearest_sq`] per query, for any thread count.
+    ///
+    /// Faster than one [`Self::nearest_sq`] per query on spatially coherent query sets (e.g. a
+    /// moved copy of a cloud): the queries are searched in Morton (Z-curve) order over the
+    /// tree's bounding box (a radix sort, part of the call; results are put back in query
+    /// order), and each search is warm-started from the previous answer's leaf: that leaf's
+    /// best point bounds the answer's distance from above, and the search starts at the
+    /// deepest ancestor of that leaf whose cell provably holds every point within that bound.
+    pub fn nearest_batch(
+        &self,
+        queries: &[Point3<f32>],
+        out: &mut Vec<Option<(u32, f32)>>,
+        threads: usize,
+    ) {
         out.clear();
-        out.reserve(queries.len());
-        let mut hint = NONE;
-        for q in queries {
-            let c = self.nearest_slot(&[q.x, q.y, q.z], f32::INFINITY, hint);
-            out.push(c.map(|c| (self.id(c.slot), c.d2)));
-            hint = c.map_or(NONE, |c| c.slot);
+        out.resize(queries.len(), None);
+        if self.len == 0 || queries.is_empty() {
+            return;
         }
+        let order = self.morton_order(queries);
+        // Gathered once (independent loads), not inside the dependent search loop.
+        let sorted_q: Vec<[f32; 3]> = order
+            .iter()
+            .map(|&i| {
+                let p = queries[i as usize];
+                [p.x, p.y, p.z]
+            })
+            .collect();
+        let threads = if threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            threads
+        };
+        let mut sorted = vec![None; queries.len()];
+        let n_chunks = queries.len().div_ceil(BATCH_CHUNK);
+        let threads = threads.min(n_chunks).max(1);
+        if threads == 1 {
+            self.batch_run(&sorted_q, &mut sorted);
+        } else {
+            type Job<'a> = (&'a [[f32; 3]], &'a mut [Option<(u32, f32)>]);
+            let jobs: Vec<Mutex<Job<'_>>> = sorted_q
+                .chunks(BATCH_CHUNK)
+                .zip(sorted.chunks_mut(BATCH_CHUNK))
+                .map(Mutex::new)
+                .collect();
+            let next = AtomicUsize::new(0);
+            let work = || loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = jobs.get(k) else {
+                    break;
+                };
+                let mut j = job.lock().unwrap_or_else(|e| e.into_inner());
+                let (qs, res) = &mut *j;
+                self.batch_run(qs, res);
+            };
+            std::thread::scope(|s| {
+                for _ in 1..threads {
+                    s.spawn(work);
+                }
+                work();
+            });
+        }
+        for (&i, r) in order.iter().zip(&sorted) {
+            out[i as usize] = *r;
+        }
+    }
+
+    /// Answers the queries `qs` (in Morton order) into `res`, each search warm-started from
+    /// the previous answer's leaf (see [`Self::nearest_batch`]).
+    fn batch_run(&self, qs: &[[f32; 3]], res: &mut [Option<(u32, f32)>]) {
+        let first_leaf = 1usize << self.depth;
+        let block = 3 * self.cap;
+        let mut hint_leaf = None;
+        for (q, r) in qs.iter().zip(res.iter_mut()) {
+            let mut best = (
+                Cand {
+                    d2: f32::INFINITY,
+                    slot: NONE,
+                },
+                NONE,
+            );
+            let mut start = 1;
+            if let Some(k) = hint_leaf {
+                self.scan_leaf(k, q, &mut best);
+                // Deepest ancestor of leaf k whose cell contains q with every outside point
+                // farther than the bound: the answer lies in its subtree.
+                let u = best.0.d2;
+                let mut node = (first_leaf + k) >> 1;
+                while node > 1 {
+                    let c = &self.cells[node];
+                    let ok = |a: usize| {
+                        let dl = q[a] - c[a];
+                        let dh = c[a + 3] - q[a];
+                        (dl > 0.0) & (dh > 0.0) & (dl * dl > u) & (dh * dh > u)
+                    };
+                    let inside = ok(0) & ok(1) & ok(2);
+                    if inside {
+                        break;
+                    }
+                    node >>= 1;
+                }
+                start = node.max(1);
+            }
+            let (c, id) = self.nearest_from(q, best, start, hint_leaf);
+            if c.slot == NONE {
+                *r = None;
+            } else {
+                *r = Some((id, c.d2));
+                hint_leaf = Some(c.slot as usize / block);
+            }
+        }
+    }
+
+    /// Query indices in Morton order of their cells (10 bits per axis over the tree's bounding
+    /// cube; stable LSD radix sort, so deterministic).
+    fn morton_order(&self, queries: &[Point3<f32>]) -> Vec<u32> {
+        let lo = self.lo;
+        let scale = self.morton_scale;
+        let spread = |v: f32| -> u32 {
+            // 10 bits -> every third bit of 30 (NaN -> 0).
+            let mut x = v.clamp(0.0, 1023.0) as u32;
+            x = (x | (x << 16)) & 0x0300_00FF;
+            x = (x | (x << 8)) & 0x0300_F00F;
+            x = (x | (x << 4)) & 0x030C_30C3;
+            (x | (x << 2)) & 0x0924_9249
+        };
+        let keys: Vec<u32> = queries
+            .iter()
+            .map(|p| {
+                (spread((p.x - lo[0]) * scale) << 2)
+                    | (spread((p.y - lo[1]) * scale) << 1)
+                    | spread((p.z - lo[2]) * scale)
+            })
+            .collect();
+        let mut idx: Vec<u32> = (0..queries.len() as u32).collect();
+        let mut tmp = vec![0u32; idx.len()];
+        for pass in 0..3 {
+            let shift = 10 * pass;
+            let mut count = [0u32; 1025];
+            for &k in &keys {
+                count[((k >> shift) & 1023) as usize + 1] += 1;
+            }
+            for b in 0..1024 {
+                count[b + 1] += count[b];
+            }
+            for &i in &idx {
+                let b = ((keys[i as usize] >> shift) & 1023) as usize;
+                tmp[count[b] as usize] = i;
+                count[b] += 1;
+            }
+            std::mem::swap(&mut idx, &mut tmp);
+        }
+        idx
     }
 
     /// Nearest point within `bound2` (inclusive, f32 squared distance), as a slot. A valid
@@ -329,45 +542,73 @@ impl NnTree {
         if self.len == 0 {
             return None;
         }
-        let mut best = Cand {
-            d2: bound2,
-            slot: NONE,
-        };
-        let mut best_id = NONE;
+        let mut best = (
+            Cand {
+                d2: bound2,
+                slot: NONE,
+            },
+            NONE,
+        );
         if self.is_slot(hint) {
             let d2 = self.dist2(hint, q);
             if d2 <= bound2 {
-                best = Cand { d2, slot: hint };
-                best_id = self.id(hint);
+                best = (Cand { d2, slot: hint }, self.id(hint));
             }
         }
+        let (c, _) = self.nearest_from(q, best, 1, None);
+        (c.slot != NONE).then_some(c)
+    }
+
+    /// Scans leaf `k` for a point better than `best` (`(candidate, input index)`, ties by input
+    /// index).
+    #[inline(always)]
+    fn scan_leaf(&self, k: usize, q: &[f32; 3], best: &mut (Cand, u32)) {
         let cap = self.cap;
-        self.search(q, best.d2, |k, r2: &mut f32| {
-            let base = k * 3 * cap;
-            let block = &self.coords[base..base + 3 * cap];
-            let m = leaf_min(block, cap, q);
-            if m <= best.d2 {
-                // Rare: this leaf improves (or ties) the best; its first minimum has the lowest
-                // input index within the leaf (leaves are sorted by index).
-                let (xs, rest) = block.split_at(cap);
-                let (ys, zs) = rest.split_at(cap);
-                for j in 0..cap {
-                    if d2_of(xs[j], ys[j], zs[j], q) == m {
-                        let id = self.ids[k * cap + j];
-                        if m < best.d2 || id < best_id {
-                            best = Cand {
+        let base = k * 3 * cap;
+        let block = &self.coords[base..base + 3 * cap];
+        let m = leaf_min(block, cap, q);
+        if m <= best.0.d2 {
+            // Rare: this leaf improves (or ties) the best; its first minimum has the lowest
+            // input index within the leaf (leaves are sorted by index).
+            let (xs, rest) = block.split_at(cap);
+            let (ys, zs) = rest.split_at(cap);
+            let ids = &self.ids[k * cap..(k + 1) * cap];
+            for j in 0..cap {
+                if d2_of(xs[j], ys[j], zs[j], q) == m {
+                    let id = ids[j];
+                    if m < best.0.d2 || id < best.1 {
+                        *best = (
+                            Cand {
                                 d2: m,
                                 slot: (base + j) as u32,
-                            };
-                            best_id = id;
-                        }
-                        break;
+                            },
+                            id,
+                        );
                     }
+                    break;
                 }
-                *r2 = best.d2;
+            }
+        }
+    }
+
+    /// Exact nearest point under node `start` (whose subtree must hold the answer) given a
+    /// starting candidate `best` (a real point and its input index, or `NONE` and the search
+    /// bound); leaf `done`, if any, is already accounted for in `best`.
+    #[inline(always)]
+    fn nearest_from(
+        &self,
+        q: &[f32; 3],
+        mut best: (Cand, u32),
+        start: usize,
+        done: Option<usize>,
+    ) -> (Cand, u32) {
+        self.search(q, best.0.d2, start, |k, r2: &mut f32| {
+            if Some(k) != done {
+                self.scan_leaf(k, q, &mut best);
+                *r2 = best.0.d2;
             }
         });
-        (best.slot != NONE).then_some(best)
+        best
     }
 
     /// The `K` nearest points within `bound2` (inclusive, f32 squared distance), nearest first,
@@ -382,7 +623,7 @@ impl NnTree {
         };
         if self.len > 0 && K > 0 {
             let cap = self.cap;
-            self.search(q, bound2, |k, r2: &mut f32| {
+            self.search(q, bound2, 1, |k, r2: &mut f32| {
                 let base = k * 3 * cap;
                 let block = &self.coords[base..base + 3 * cap];
                 let (xs, rest) = block.split_at(cap);
@@ -415,16 +656,23 @@ impl NnTree {
         })
     }
 
-    /// Depth-first traversal of the leaves whose cells may hold a point within the pruning
-    /// bound `r2` (inclusive); `leaf(k, &mut r2)` scans leaf `k` and may lower `r2`.
+    /// Depth-first traversal of the leaves under node `start` (whose cell must contain `q`)
+    /// whose cells may hold a point within the pruning bound `r2` (inclusive);
+    /// `leaf(k, &mut r2)` scans leaf `k` and may lower `r2`.
     #[inline(always)]
-    fn search(&self, q: &[f32; 3], mut r2: f32, mut leaf: impl FnMut(usize, &mut f32)) {
+    fn search(
+        &self,
+        q: &[f32; 3],
+        mut r2: f32,
+        start: usize,
+        mut leaf: impl FnMut(usize, &mut f32),
+    ) {
         let first_leaf = 1usize << self.depth;
         // At most one pending sibling per level (depth <= 28 for u32 indices).
         let mut stack = [Entry::default(); 32];
         let mut sp = 0usize;
         let mut cur = Entry {
-            node: 1,
+            node: start as u32,
             off: [0.0; 3],
             bound: 0.0,
         };

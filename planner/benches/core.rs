@@ -1,8 +1,9 @@
 //! Criterion benches of the geometric core on the issue-2 synthetic plant (1.5 m stem, petioles,
 //! 20 leaves, 1 mm noise; ICP source = an independent sample moved 2 deg / 1 cm):
 //! voxel 5 mm on 300k, ICP 300k and 50k (2 cm, 30 iterations, eps 1e-6 m), ECE 1 cm on 300k,
-//! k-d build 300k, 100k 1-NN queries on 300k (kiddo `KdIndex` and the exact `NnTree` that ICP
-//! uses). Run: `cargo bench -p planner --bench core`.
+//! k-d build 300k, 100k 1-NN queries on 300k (kiddo `KdIndex`, the exact `NnTree` that ICP
+//! uses, and its batch call `nearest_batch` on 1 and 2 threads). Run:
+//! `cargo bench -p planner --bench core`.
 
 #[path = "../tests/core_common/mod.rs"]
 mod core_common;
@@ -68,6 +69,19 @@ fn benches(c: &mut Criterion) {
             black_box(s)
         })
     });
+    let nnb = NnTree::build_with_leaf(target.points(), planner::spatial::nn::BATCH_LEAF);
+    let mut out = Vec::new();
+    for threads in [1, 2] {
+        g.bench_function(
+            format!("nn1_100k_on_300k_{threads}thread_nntree_batch"),
+            |b| {
+                b.iter(|| {
+                    nnb.nearest_batch(&queries, &mut out, threads);
+                    black_box(out.len())
+                })
+            },
+        );
+    }
     g.bench_function("ece_1cm_300k", |b| {
         b.iter(|| black_box(euclidean_clusters(&target, &EceParams::new(0.01, 50))))
     });

@@ -1,8 +1,9 @@
 //! `phenotool bench icp|voxel|ece|knn`: times one planner-core operation (issue 2 §3) and prints
 //! one JSON line with `median_ms`, `min_ms`, `threads` and the result. File reading (or the
 //! synthetic generation) is excluded from the timing; ICP timing includes the target's tree
-//! build, k-NN reports build and query times separately (1-NN: the exact `NnTree`, with the
-//! kiddo-based `KdIndex` timed in the same run for comparison).
+//! build, k-NN reports build and query times separately (1-NN: the exact `NnTree`'s batch call
+//! `nearest_batch`, query reordering included, with one `NnTree::nearest` per query and the
+//! kiddo-based `KdIndex` timed in the same run, repeats interleaved, for comparison).
 //!
 //! Inputs are PLY, PCD or XYZ files (non-finite points dropped), or `--synthetic N`: the issue's
 //! plant-like cloud (1.5 m stem, petioles, 20 leaves, `--noise-m`, default 1 mm) made with
@@ -142,6 +143,18 @@ fn load_input(i: &Input) -> anyhow::Result<(Cloud, String)> {
 }
 
 /// Runs `f` `repeat` times; returns (median_ms, min_ms, last result).
+/// Median and minimum of `ms` (sorted in place).
+fn median_min(ms: &mut [f64]) -> (f64, f64) {
+    ms.sort_by(f64::total_cmp);
+    let n = ms.len();
+    let median = if n % 2 == 1 {
+        ms[n / 2]
+    } else {
+        0.5 * (ms[n / 2 - 1] + ms[n / 2])
+    };
+    (median, ms[0])
+}
+
 fn time<T>(repeat: usize, mut f: impl FnMut() -> T) -> (f64, f64, T) {
     let mut ms = Vec::new();
     let mut last = None;
@@ -273,7 +286,9 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
     let n_threads = threads(a.threads);
     // The product's exact 1-NN tree (`NnTree`, used by ICP) and, for comparison in the same
     // run, the kiddo-based `KdIndex` (radius search, k-NN).
-    let (build_median, build_min, nn) = time(a.repeat, || NnTree::build(cloud.points()));
+    let (build_median, build_min, nn) = time(a.repeat, || {
+        NnTree::build_with_leaf(cloud.points(), planner::spatial::nn::BATCH_LEAF)
+    });
     let (kd_build_median, kd_build_min, index) = time(a.repeat, || KdIndex::build(cloud.points()));
     let chunk = 4096;
     let run = |use_nn: bool| {
@@ -312,16 +327,54 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
         });
         partial.iter().sum::<f64>()
     };
-    let (median, min, sum) = time(a.repeat, || run(a.k == 1));
-    let (kd_median, kd_min, kd_sum) = time(a.repeat, || run(false));
+    // 1-NN, the product path: one `NnTree::nearest_batch` call (Morton ordering of the
+    // queries, warm starts, back to query order, all inside the timed region).
+    let batch = |out: &mut Vec<Option<(u32, f32)>>| {
+        nn.nearest_batch(&queries, out, n_threads);
+        // Same summation order as `run` (per chunk, then chunk partial sums in order).
+        out.chunks(chunk)
+            .map(|c| {
+                c.iter().fold(0.0f64, |acc, r| {
+                    acc + r.map_or(0.0, |(_, d2)| d2.sqrt() as f64)
+                })
+            })
+            .collect::<Vec<f64>>()
+            .iter()
+            .sum::<f64>()
+    };
+    let mut out = Vec::new();
+    // Interleaved repeats (batch, per-query, kiddo) so that load changes hit all three alike.
+    let (mut t_b, mut t_q, mut t_k) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut sum, mut q_sum, mut kd_sum) = (0.0, 0.0, 0.0);
+    for _ in 0..a.repeat.max(1) {
+        if a.k == 1 {
+            let (m, _, s) = time(1, || batch(&mut out));
+            t_b.push(m);
+            sum = s;
+        }
+        let (m, _, s) = time(1, || run(a.k == 1));
+        t_q.push(m);
+        q_sum = s;
+        let (m, _, s) = time(1, || run(false));
+        t_k.push(m);
+        kd_sum = s;
+    }
+    if a.k != 1 {
+        t_b = t_q.clone();
+        sum = q_sum;
+    }
+    let (median, min) = median_min(&mut t_b);
+    let (q_median, q_min) = median_min(&mut t_q);
+    let (kd_median, kd_min) = median_min(&mut t_k);
     println!(
         "{}",
         json!({
             "op": "knn", "input": input, "points": cloud.len(), "queries": queries.len(), "k": a.k,
-            "index": if a.k == 1 { "NnTree" } else { "KdIndex(kiddo)" },
+            "index": if a.k == 1 { "NnTree::nearest_batch" } else { "KdIndex(kiddo)" },
             "build_median_ms": build_median, "build_min_ms": build_min,
             "median_ms": median, "min_ms": min, "repeat": a.repeat, "threads": n_threads,
             "sum_dist": sum,
+            "per_query_median_ms": q_median, "per_query_min_ms": q_min, "per_query_sum_dist": q_sum,
             "kiddo_build_median_ms": kd_build_median, "kiddo_build_min_ms": kd_build_min,
             "kiddo_median_ms": kd_median, "kiddo_min_ms": kd_min, "kiddo_sum_dist": kd_sum,
         })

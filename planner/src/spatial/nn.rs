@@ -22,7 +22,8 @@
 //!   deepest ancestor of that leaf whose cell (stored per internal node) contains the query
 //!   with `f32` squared gaps to all its bounding planes *above* `u`; every point outside that
 //!   cell is then farther than `u` (rounding is monotonic), so the answer, ties included, is
-//!   in its subtree. Chunks of the sorted queries are claimed by `threads` workers; answers
+//!   in its subtree; a leaf whose tight point box is farther than the current best is not
+//!   scanned. Chunks of the sorted queries are claimed by `threads` workers; answers
 //!   are exact, so they do not depend on the thread count. Trees for batch queries are best
 //!   built with [`BATCH_LEAF`] (larger leaves, fewer levels).
 //!
@@ -80,6 +81,8 @@ pub struct NnTree {
     /// Cell of each internal node, `[lo x, lo y, lo z, hi x, hi y, hi z]` (infinite at the
     /// root): the half-spaces of its ancestors' splits.
     cells: Vec<[f32; 6]>,
+    /// Tight bounding box of each leaf's points, `[lo x, lo y, lo z, -, hi x, hi y, hi z, -]`.
+    leaf_boxes: Vec<[f32; 8]>,
     len: usize,
     /// Bounding box minimum and `1023 / largest extent` (Morton keys of batch queries).
     lo: [f32; 3],
@@ -287,9 +290,15 @@ impl NnTree {
         leaf_ranges(0, n, depth, &mut ranges);
         let mut coords = vec![f32::NAN; leaves * 3 * cap];
         let mut ids = vec![NONE; leaves * cap];
+        let mut leaf_boxes = vec![[0.0f32; 8]; leaves];
         for (k, &(lo, hi)) in ranges.iter().enumerate() {
             let leaf = &mut items[lo..hi];
             leaf.sort_unstable_by_key(|it| it.id);
+            let bx = &mut leaf_boxes[k];
+            for a in 0..3 {
+                bx[a] = leaf.iter().fold(f32::INFINITY, |m, it| m.min(it.p[a]));
+                bx[a + 4] = leaf.iter().fold(f32::NEG_INFINITY, |m, it| m.max(it.p[a]));
+            }
             let block = &mut coords[k * 3 * cap..(k + 1) * 3 * cap];
             for (j, it) in leaf.iter().enumerate() {
                 block[j] = it.p[0];
@@ -305,6 +314,7 @@ impl NnTree {
             coords,
             ids,
             cells,
+            leaf_boxes,
             len: n,
             lo,
             morton_scale,
@@ -325,6 +335,7 @@ impl NnTree {
             + self.coords.len() * 4
             + self.ids.len() * 4
             + self.cells.len() * 24
+            + self.leaf_boxes.len() * 32
     }
 
     #[inline]
@@ -484,7 +495,7 @@ impl NnTree {
                 }
                 start = node.max(1);
             }
-            let (c, id) = self.nearest_from(q, best, start, hint_leaf);
+            let (c, id) = self.nearest_from::<true>(q, best, start, hint_leaf);
             if c.slot == NONE {
                 *r = None;
             } else {
@@ -555,7 +566,7 @@ impl NnTree {
                 best = (Cand { d2, slot: hint }, self.id(hint));
             }
         }
-        let (c, _) = self.nearest_from(q, best, 1, None);
+        let (c, _) = self.nearest_from::<false>(q, best, 1, None);
         (c.slot != NONE).then_some(c)
     }
 
@@ -595,15 +606,16 @@ impl NnTree {
     /// starting candidate `best` (a real point and its input index, or `NONE` and the search
     /// bound); leaf `done`, if any, is already accounted for in `best`.
     #[inline(always)]
-    fn nearest_from(
+    fn nearest_from<const BOXES: bool>(
         &self,
         q: &[f32; 3],
         mut best: (Cand, u32),
         start: usize,
         done: Option<usize>,
     ) -> (Cand, u32) {
+        let q4 = [q[0], q[1], q[2], 0.0];
         self.search(q, best.0.d2, start, |k, r2: &mut f32| {
-            if Some(k) != done {
+            if Some(k) != done && (!BOXES || leaf_box_lb(&self.leaf_boxes[k], &q4) <= *r2) {
                 self.scan_leaf(k, q, &mut best);
                 *r2 = best.0.d2;
             }
@@ -715,6 +727,19 @@ impl NnTree {
             }
         }
     }
+}
+
+/// Lower bound of the `f32` squared distance from `q` to any point in the box `b`
+/// (`[lo; 3], -, [hi; 3], -`): the same expression as [`d2_of`] on per-axis gaps that are at
+/// most the point's (rounding is monotonic), so it never exceeds a point's distance.
+#[inline(always)]
+fn leaf_box_lb(b: &[f32; 8], q: &[f32; 4]) -> f32 {
+    let g: [f32; 4] = std::array::from_fn(|a| {
+        let g = (b[a] - q[a]).max(q[a] - b[a + 4]);
+        let g = if g > 0.0 { g } else { 0.0 };
+        g * g
+    });
+    g[0] + g[1] + g[2]
 }
 
 /// Minimum `f32` squared distance from `q` over one leaf block (NaN padding never wins).

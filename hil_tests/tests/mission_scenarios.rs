@@ -124,8 +124,11 @@ fn s1_whole_row_over_loopback_matches_the_in_process_simulation() {
             p.id
         );
         let t = p.truth.as_ref().unwrap();
+        // Sanity only: accuracy is issue 6's (rt/tests/sim_row.rs, the default row). At this test
+        // camera's 212x120, plant 0's top leaf tip (0.773 m) is missed when the stem is accepted
+        // after Stage 1 (no Stage-2 views): 0.667 m, the in-process simulation reads the same.
         assert!(
-            (hl - t.height_m).abs() <= 0.08, // sanity only: accuracy is issue 6's (sim: same error)
+            (hl - t.height_m).abs() <= 0.12,
             "plant {}: loopback height {hl:.3} vs truth {:.3}",
             p.id,
             t.height_m

@@ -1431,7 +1431,12 @@ impl Mission {
         self.reloc_marker = seen;
         self.q_found = None; // the UGV moves
         self.avg_at_sweep_pose = false;
-        self.pending_shift_m = shift;
+        self.start_relocation(now, io, attempt, shift);
+    }
+
+    /// Arm to the travel pose (Relocate phase); the UGV shifts `shift_m` once it is there.
+    fn start_relocation(&mut self, now: Duration, io: &mut Io, attempt: u8, shift_m: f64) {
+        self.pending_shift_m = shift_m;
         self.counters.relocations += 1;
         let q = self.p.q_travel;
         if self.command_move(now, io, q, self.p.move_speed_frac) {
@@ -1439,10 +1444,7 @@ impl Mission {
                 now,
                 io,
                 Phase::Relocate,
-                Note::Relocate {
-                    attempt,
-                    shift_m: shift,
-                },
+                Note::Relocate { attempt, shift_m },
             );
         }
     }
@@ -1565,20 +1567,7 @@ impl Mission {
             if let Some(cp) = &mut self.cur {
                 cp.relocations += 1;
             }
-            self.pending_shift_m = off;
-            self.counters.relocations += 1;
-            let q = self.p.q_travel;
-            if self.command_move(now, io, q, self.p.move_speed_frac) {
-                self.enter(
-                    now,
-                    io,
-                    Phase::Relocate,
-                    Note::Relocate {
-                        attempt: c.relocations + 1,
-                        shift_m: off,
-                    },
-                );
-            }
+            self.start_relocation(now, io, c.relocations + 1, off);
             return;
         }
         self.begin_plant(now, io, t_b_p, m.std_m, m.n as u16);

@@ -325,7 +325,7 @@ fn segmentation_survives_a_leaf_hiding_the_stem_base() {
         let old = analyze(&p.cloud, &thesis);
         let rep = analyze(&p.cloud, &AnalyzeConfig::default());
         println!(
-            "seed {seed}: accuracy {:.4} (thesis {:.4}), eta_sp {:.3} (thesis {:.3}), nodes {} (thesis {}) of {}, {:.0} ms",
+            "seed {seed}: accuracy {:.4} (thesis {:.4}), eta_sp {:.3} (thesis {:.3}), nodes {} (thesis {}) of {} at {:?}, {:.0} ms",
             acc(&rep.labels),
             acc(&old.labels),
             rep.stem.eta_sp,
@@ -333,6 +333,7 @@ fn segmentation_survives_a_leaf_hiding_the_stem_base() {
             rep.nodes,
             old.nodes,
             p.truth.nodes.len(),
+            rep.node_heights_m,
             rep.timings_ms.total
         );
         assert!(
@@ -341,9 +342,23 @@ fn segmentation_survives_a_leaf_hiding_the_stem_base() {
             rep.stem
         );
         assert!(acc(&rep.labels) >= 0.95, "accuracy {}", acc(&rep.labels));
-        // Not exact yet: the occluding blade's rim can pass as a petiole (seed 32 counts 7).
+        // Petiole-count node rule (thesis) with petiole distances to the SEA stem only, not
+        // exact yet: the occluding blade's rim can pass as a petiole (seed 32 counts 7).
+        let mut petioles = AnalyzeConfig::default();
+        petioles.segment.node_rule = planner::plant::NodeRule::Petioles;
+        petioles.segment.petiole_attach_axis = false;
+        let pet = analyze(&p.cloud, &petioles);
         assert!(
-            rep.nodes.abs_diff(p.truth.nodes.len()) <= 1,
+            pet.nodes.abs_diff(p.truth.nodes.len()) <= 1,
+            "nodes {}",
+            pet.nodes
+        );
+        // Defaults: the extra blade belongs to no node of this synthetic plant, but the `Organs`
+        // rule counts every leaf as a node, and with `petiole_attach_axis` its rim near the
+        // root (where the stem is missing and the axis is interpolated) can pass as a petiole
+        // (seed 31 counts 8 of 6).
+        assert!(
+            rep.nodes >= p.truth.nodes.len() && rep.nodes <= p.truth.nodes.len() + 2,
             "nodes {}",
             rep.nodes
         );
@@ -561,5 +576,48 @@ fn optimizer_equals_the_reference_on_the_300k_benchmark_plant() {
             want.last().unwrap().1 > want[0].1,
             "some sight lines are blocked"
         );
+    }
+}
+
+/// Issue 6: the petioles of some nodes are not in the cloud (occluded; on the simulated melons
+/// the shape rule also misses many petioles). The thesis node rule (petiole clusters) then
+/// under-counts; the default `Organs` rule still counts those nodes through their leaves.
+#[test]
+fn node_count_exact_with_petioles_missing() {
+    use planner::plant::NodeRule;
+    for seed in [21, 22] {
+        let p = plant(60_000, seed);
+        let n_nodes = p.truth.nodes.len();
+        // Drop every point of the petioles of nodes 1, 3 and 4 (instance = node + 1).
+        let gone = [2u32, 4, 5];
+        let labels = p.cloud.labels().unwrap();
+        let inst = p.cloud.instances().unwrap();
+        let keep: Vec<usize> = (0..p.cloud.len())
+            .filter(|&i| !(labels[i] == LABEL_PETIOLE && gone.contains(&inst[i])))
+            .collect();
+        let cloud = p.cloud.select(&keep);
+        let rep = analyze(&cloud, &AnalyzeConfig::default());
+        let mut thesis = AnalyzeConfig::default();
+        thesis.segment.node_rule = NodeRule::Petioles;
+        let old = analyze(&cloud, &thesis);
+        println!(
+            "seed {seed}: nodes {} (petiole rule {}) of {n_nodes}, heights {:?}",
+            rep.nodes, old.nodes, rep.node_heights_m
+        );
+        assert!(
+            old.nodes < n_nodes,
+            "the petiole count misses the removed petioles"
+        );
+        assert_eq!(rep.nodes, n_nodes, "node count exact");
+        // Every true node has a node height near it (a leaf-only node: its blade's lowest
+        // attachment or centroid, up to a petiole rise above the node).
+        for node in &p.truth.nodes {
+            let best = rep
+                .node_heights_m
+                .iter()
+                .map(|z| z - node.z_m)
+                .fold(f64::INFINITY, |b, d| if d.abs() < b.abs() { d } else { b });
+            assert!(best.abs() < 0.15, "node at {} off by {best}", node.z_m);
+        }
     }
 }

@@ -236,6 +236,10 @@ pub fn planner_settings(
         a.segment.petiole_min_length_m = g.petiole_min_length_m;
         a.segment.petiole_attach_m = g.petiole_attach_m;
         a.segment.petiole_min_radial = g.petiole_min_radial;
+        a.segment.node_rule = g.node_rule;
+        a.segment.node_attach_m = g.node_attach_m;
+        a.segment.node_min_separation_m = g.node_min_separation_m;
+        a.segment.petiole_attach_axis = g.petiole_attach_axis;
         a.segment.fruit = g.fruit;
     }
     let v = &p.viewpoints;

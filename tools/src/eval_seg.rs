@@ -72,6 +72,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "eta_sp": rep.stem.eta_sp,
         "stem_accepted": rep.stem.accepted,
         "nodes": rep.nodes,
+        "node_heights_m": rep.node_heights_m.iter().map(|z| (z * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
         "leaves": rep.leaves.len(),
         "status": rep.status,
         "ms": rep.timings_ms.total,

@@ -43,5 +43,5 @@ pub use occlusion::{
 pub use optimizer::{rank_viewpoints, OptimizerConfig, RankedViewpoint};
 pub use pipeline::{analyze, AnalyzeConfig, AnalyzeReport};
 pub use sea::{SeaConfig, SeaIndex, StemCandidate, StemExtractor, StemResult};
-pub use segment::{segment_organs, OrganCluster, SegmentConfig, Segmentation};
+pub use segment::{segment_organs, NodeRule, OrganCluster, SegmentConfig, Segmentation};
 pub use viewpoints::{cylinder_viewpoints, CylinderConfig, CylinderViewpoint};

@@ -109,6 +109,8 @@ pub struct AnalyzeReport {
     pub occluded_regions_m: Vec<[f64; 2]>,
     pub relevant_regions_m: Vec<[f64; 2]>,
     pub nodes: usize,
+    /// Node heights in `{P_i}` ([`super::segment::Segmentation::node_heights_m`]).
+    pub node_heights_m: Vec<f64>,
     pub leaves: Vec<OrganSummary>,
     pub petioles: Vec<OrganSummary>,
     /// Detected fruits (not in the thesis; see `SegmentConfig::fruit`).
@@ -223,6 +225,7 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.timings_ms.segmentation = ms(t);
     report.stem.points = seg.stem_points;
     report.nodes = seg.nodes();
+    report.node_heights_m = seg.node_heights_m.clone();
     let summary = |c: &super::segment::OrganCluster| OrganSummary {
         instance: c.instance,
         points: c.points,

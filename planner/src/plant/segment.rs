@@ -3,7 +3,9 @@
 //! Every non-stem point is classified by its distance `d` to the nearest stem point:
 //! `d < r_pet_l` stem (surface missed by SEA), `r_pet_l <= d <= r_pet_u` petiole, `d > r_pet_u`
 //! leaf. The petiole and leaf sets are then split into instances by ECE (`tol_org`, `min_org`).
-//! The petiole-cluster count is the node count.
+//! The petiole-cluster count is the node count (thesis; [`NodeRule::Petioles`]); not in the
+//! thesis, [`NodeRule::Attachments`] and [`NodeRule::Organs`] also count nodes whose petiole was
+//! not segmented.
 //!
 //! The stem must index the cloud being segmented ([E18]). The pipeline segments `P_d1` (the
 //! cloud SEA indexed) with per-voxel weights, then copies labels to the full-resolution points;
@@ -50,9 +52,52 @@ pub struct SegmentConfig {
     /// and the direction from its attachment to its centroid at least this (0.5; a blade edge
     /// passing in front of the stem runs across that direction).
     pub petiole_min_radial: f64,
+    /// How the node count is derived (see [`NodeRule`]).
+    pub node_rule: NodeRule,
+    /// `Attachments` / `Organs` rules: an organ cluster (petiole or leaf) attaches to the stem
+    /// when its member nearest the stem axis lies within this horizontal distance of the axis
+    /// (stem radius plus a petiole stretch too thick to be found as thin).
+    pub node_attach_m: f64,
+    /// `Attachments` / `Organs` rules: attachment heights closer than this along the stem are
+    /// one node seen twice (e.g. through its petiole and its leaf).
+    pub node_min_separation_m: f64,
+    /// `Shape` rule, not in the thesis: a thin group's distance to the stem (for
+    /// `petiole_attach_m`) is also measured to the stem axis ([`NodeRule`] docs) extended from
+    /// the root, so petioles on a stem stretch SEA did not extract (occluded, or a stem found
+    /// only in part) are still found. `false` = distance to the SEA stem points only.
+    pub petiole_attach_axis: bool,
     /// Not in the thesis: fruit detection ([`super::fruit`]); fruit points get label other
     /// instead of leaf/petiole. `fruit.max_radius_m = 0` = off (thesis).
     pub fruit: FruitConfig,
+}
+
+/// Node count of §3.12.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NodeRule {
+    /// The thesis: the node count is the number of petiole clusters. Under-counts whenever a
+    /// petiole is not segmented (occluded, or too thick near its ends for the shape rule) and
+    /// over-counts when one petiole splits in two.
+    Petioles,
+    /// Not in the thesis (extends the §3.12 petiole-count rule): a node is the point where an
+    /// organ attaches to the stem. Every petiole cluster and every leaf cluster (a leaf whose
+    /// petiole was missed keeps the unsegmented petiole stretch, so it reaches the stem) that
+    /// comes within `node_attach_m` of the stem axis gives an attachment height (z of its
+    /// member nearest the axis); heights closer than `node_min_separation_m` along the stem are
+    /// merged, so a node seen through both its petiole and its leaf counts once. The stem axis
+    /// is the polyline through the per-height medians (bins of `3 tol_org`) of the stem points,
+    /// from the root (origin of `{P_i}`, §1) up; it is held vertical above the topmost stem
+    /// point. Misses nodes whose stem stretch and petiole base are both unseen.
+    Attachments,
+    /// Not in the thesis (extends the §3.12 petiole-count rule; in the simulated melon every
+    /// node carries one petiole and one leaf): a node is a connected group of organ clusters.
+    /// Every petiole and leaf cluster is a node candidate; a leaf touching a petiole (within
+    /// `2 tol_org`) is that petiole's node, and clusters attaching to the stem (as in
+    /// `Attachments`) at heights closer than `node_min_separation_m` are one node. So a node
+    /// whose petiole was missed still counts through its leaf, even where the stem is not
+    /// seen; a leaf split into several clusters away from the stem over-counts.
+    #[default]
+    Organs,
 }
 
 /// Petiole/leaf decision of §3.12.
@@ -84,6 +129,10 @@ impl Default for SegmentConfig {
             petiole_min_length_m: 0.02,
             petiole_attach_m: 0.05,
             petiole_min_radial: 0.5,
+            node_rule: NodeRule::Organs,
+            node_attach_m: 0.03,
+            node_min_separation_m: 0.025,
+            petiole_attach_axis: true,
             fruit: FruitConfig::default(),
         }
     }
@@ -100,6 +149,8 @@ impl SegmentConfig {
             thin_cross_m: self.thin_cross_m * k,
             petiole_min_length_m: self.petiole_min_length_m * k,
             petiole_attach_m: self.petiole_attach_m * k,
+            node_attach_m: self.node_attach_m * k,
+            node_min_separation_m: self.node_min_separation_m * k,
             fruit: self.fruit.scaled(k),
             ..*self
         }
@@ -135,12 +186,17 @@ pub struct Segmentation {
     pub leaves: Vec<OrganCluster>,
     /// Detected fruits (label other; empty unless `fruit` detection is on).
     pub fruits: Vec<Fruit>,
+    /// Node heights (z in `{P_i}`, ascending): petiole-cluster centroids with the `Petioles`
+    /// node rule, merged attachment heights with `Attachments`, with `Organs` the lowest
+    /// attachment height of each node's clusters (or the lowest cluster centroid when none
+    /// attaches).
+    pub node_heights_m: Vec<f64>,
 }
 
 impl Segmentation {
-    /// Node count = number of petiole clusters (§3.12).
+    /// Node count ([`NodeRule`]; the thesis: number of petiole clusters, §3.12).
     pub fn nodes(&self) -> usize {
-        self.petioles.len()
+        self.node_heights_m.len()
     }
 
     /// Copies labels/instances to the points of a finer cloud through `map` (finer point ->
@@ -179,6 +235,7 @@ pub fn segment_organs(
             petioles: Vec::new(),
             leaves: Vec::new(),
             fruits: Vec::new(),
+            node_heights_m: Vec::new(),
         };
     }
     let stem_pts: Vec<_> = stem.iter().map(|&i| pts[i]).collect();
@@ -222,8 +279,30 @@ pub fn segment_organs(
             fruits.push(f);
         }
     }
+    let stem_all: Vec<usize> = (0..n).filter(|&i| labels[i] == LABEL_STEM).collect();
+    let axis = StemAxis::fit(pts, &stem_all, cfg.tol_org_m * 3.0);
     if cfg.petiole_rule == PetioleRule::Shape {
-        shape_petioles(cloud, weights, cfg, &dist, &stem_pts, &tree, &mut labels);
+        let use_axis = cfg.petiole_attach_axis;
+        let d_att: Vec<f64> = if use_axis {
+            (0..n)
+                .map(|i| {
+                    let p = pts[i];
+                    let (x, y) = axis.at(p.z as f64);
+                    dist[i].min((p.x as f64 - x).hypot(p.y as f64 - y))
+                })
+                .collect()
+        } else {
+            dist.clone()
+        };
+        shape_petioles(
+            cloud,
+            weights,
+            cfg,
+            &d_att,
+            (&stem_pts, &tree),
+            &mut labels,
+            use_axis.then_some(&axis),
+        );
     }
     let pet: Vec<usize> = (0..n).filter(|&i| labels[i] == LABEL_PETIOLE).collect();
     let leaf: Vec<usize> = (0..n).filter(|&i| labels[i] == LABEL_LEAF).collect();
@@ -251,6 +330,18 @@ pub fn segment_organs(
     };
     let petioles = organs(&pet);
     let leaves = organs(&leaf);
+    let node_heights_m = match cfg.node_rule {
+        NodeRule::Petioles => petioles.iter().map(|c| c.centroid_m[2]).collect(),
+        NodeRule::Attachments => {
+            let heights: Vec<f64> = petioles
+                .iter()
+                .chain(leaves.iter())
+                .filter_map(|c| axis.attachment(pts, &c.indices, cfg.node_attach_m))
+                .collect();
+            merge_heights(heights, cfg.node_min_separation_m)
+        }
+        NodeRule::Organs => organ_nodes(pts, &axis, &petioles, &leaves, cfg),
+    };
     Segmentation {
         labels,
         instances,
@@ -258,18 +349,183 @@ pub fn segment_organs(
         petioles,
         leaves,
         fruits,
+        node_heights_m,
     }
 }
 
+/// Stem axis of the `Attachments` / `Organs` node rules and `petiole_attach_axis`: `(z, x, y)`
+/// vertices, ascending z, from the root.
+struct StemAxis(Vec<[f64; 3]>);
+
+impl StemAxis {
+    /// Root `(0,0,0)` plus the median x/y of the stem points in every `bin_m` height bin.
+    fn fit(pts: &[nalgebra::Point3<f32>], stem: &[usize], bin_m: f64) -> StemAxis {
+        let mut v = vec![[0.0, 0.0, 0.0]];
+        let mut by_bin: std::collections::BTreeMap<i64, Vec<[f64; 3]>> = Default::default();
+        for &i in stem {
+            let p = pts[i];
+            if p.z > 0.0 {
+                let b = (p.z as f64 / bin_m).floor() as i64;
+                by_bin
+                    .entry(b)
+                    .or_default()
+                    .push([p.z as f64, p.x as f64, p.y as f64]);
+            }
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        for (_, b) in by_bin {
+            let mut c: [Vec<f64>; 3] = Default::default();
+            for p in &b {
+                for k in 0..3 {
+                    c[k].push(p[k]);
+                }
+            }
+            v.push([median(&mut c[0]), median(&mut c[1]), median(&mut c[2])]);
+        }
+        StemAxis(v)
+    }
+
+    /// Axis x/y at height `z` (linear between vertices, constant beyond).
+    fn at(&self, z: f64) -> (f64, f64) {
+        let v = &self.0;
+        let k = v.partition_point(|a| a[0] < z);
+        if k == 0 {
+            return (v[0][1], v[0][2]);
+        }
+        if k == v.len() {
+            let l = v[v.len() - 1];
+            return (l[1], l[2]);
+        }
+        let (a, b) = (v[k - 1], v[k]);
+        let t = if b[0] > a[0] {
+            (z - a[0]) / (b[0] - a[0])
+        } else {
+            0.0
+        };
+        (a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2]))
+    }
+
+    /// Height of the member of `c` nearest the axis (horizontally), if within `max_m`.
+    fn attachment(&self, pts: &[nalgebra::Point3<f32>], c: &[usize], max_m: f64) -> Option<f64> {
+        c.iter()
+            .map(|&i| {
+                let p = pts[i];
+                let (x, y) = self.at(p.z as f64);
+                ((p.x as f64 - x).hypot(p.y as f64 - y), p.z as f64)
+            })
+            .filter(|(r, _)| *r <= max_m)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, z)| z)
+    }
+}
+
+/// The `Organs` node rule: connected groups of petiole and leaf clusters, node heights.
+fn organ_nodes(
+    pts: &[nalgebra::Point3<f32>],
+    axis: &StemAxis,
+    petioles: &[OrganCluster],
+    leaves: &[OrganCluster],
+    cfg: &SegmentConfig,
+) -> Vec<f64> {
+    let all: Vec<&OrganCluster> = petioles.iter().chain(leaves.iter()).collect();
+    let m = all.len();
+    let mut parent: Vec<usize> = (0..m).collect();
+    fn find(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    let link = (2.0 * cfg.tol_org_m) as f32;
+    if !petioles.is_empty() {
+        let mut pp = Vec::new();
+        let mut owner = Vec::new();
+        for (k, c) in petioles.iter().enumerate() {
+            for &i in &c.indices {
+                pp.push(pts[i]);
+                owner.push(k);
+            }
+        }
+        let kd = KdIndex::build(&pp);
+        for (l, c) in leaves.iter().enumerate() {
+            let mut best: Option<(usize, f32)> = None;
+            for &i in &c.indices {
+                if let Some((j, d)) = kd.nearest(&pts[i]) {
+                    if d <= link && best.is_none_or(|b| d < b.1) {
+                        best = Some((owner[j], d));
+                    }
+                }
+            }
+            if let Some((k, _)) = best {
+                let (a, b) = (find(&mut parent, k), find(&mut parent, petioles.len() + l));
+                parent[a] = b;
+            }
+        }
+    }
+    let mut att: Vec<(f64, usize)> = all
+        .iter()
+        .enumerate()
+        .filter_map(|(k, c)| {
+            axis.attachment(pts, &c.indices, cfg.node_attach_m)
+                .map(|z| (z, k))
+        })
+        .collect();
+    att.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for w in att.windows(2) {
+        if w[1].0 - w[0].0 < cfg.node_min_separation_m {
+            let (a, b) = (find(&mut parent, w[0].1), find(&mut parent, w[1].1));
+            parent[a] = b;
+        }
+    }
+    let mut h: std::collections::BTreeMap<usize, f64> = Default::default();
+    for (k, c) in all.iter().enumerate() {
+        let r = find(&mut parent, k);
+        let z = att
+            .iter()
+            .find(|a| a.1 == k)
+            .map_or(c.centroid_m[2], |a| a.0);
+        let e = h.entry(r).or_insert(f64::INFINITY);
+        *e = e.min(z);
+    }
+    let mut v: Vec<f64> = h.into_values().collect();
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+/// Sorts `h` and merges runs whose consecutive gaps are below `sep` (mean of each run).
+fn merge_heights(mut h: Vec<f64>, sep: f64) -> Vec<f64> {
+    h.sort_by(f64::total_cmp);
+    let mut out: Vec<f64> = Vec::new();
+    let mut run: Vec<f64> = Vec::new();
+    for z in h {
+        if run.last().is_some_and(|&l| z - l >= sep) {
+            out.push(run.iter().sum::<f64>() / run.len() as f64);
+            run.clear();
+        }
+        run.push(z);
+    }
+    if !run.is_empty() {
+        out.push(run.iter().sum::<f64>() / run.len() as f64);
+    }
+    out
+}
+
 /// The `Shape` petiole rule: relabels leaf points of thin, long, stem-attached groups as petiole.
+/// `stem_dist` is the distance a group's attachment is measured by; with `axis`
+/// (`petiole_attach_axis`) the radial direction starts at the stem axis where that is nearer
+/// than the SEA stem.
 fn shape_petioles(
     cloud: &Cloud,
     weights: Option<&[u32]>,
     cfg: &SegmentConfig,
     stem_dist: &[f64],
-    stem_pts: &[nalgebra::Point3<f32>],
-    stem_tree: &KdIndex,
+    (stem_pts, stem_tree): (&[nalgebra::Point3<f32>], &KdIndex),
     labels: &mut [u8],
+    axis: Option<&StemAxis>,
 ) {
     let pts = cloud.points();
     let kd = KdIndex::build(pts);
@@ -299,8 +555,24 @@ fn shape_petioles(
             });
         // Radiating from the stem: the main axis points from the attachment to the centroid
         // (a blade edge passing in front of the stem runs across that direction).
-        let radial = stem_tree.nearest(&pts[closest]).map_or(0.0, |(s, _)| {
-            (p.mean - to64(&stem_pts[s]))
+        let anchor = match axis {
+            Some(ax) => {
+                let q = to64(&pts[closest]);
+                let (x, y) = ax.at(q.z);
+                let sp = stem_tree.nearest(&pts[closest]);
+                match sp {
+                    Some((s, d)) if (d as f64) <= stem_dist[closest] + 1e-9 => {
+                        Some(to64(&stem_pts[s]))
+                    }
+                    _ => Some(nalgebra::Point3::new(x, y, q.z)),
+                }
+            }
+            None => stem_tree
+                .nearest(&pts[closest])
+                .map(|(s, _)| to64(&stem_pts[s])),
+        };
+        let radial = anchor.map_or(0.0, |s| {
+            (p.mean - s)
                 .try_normalize(1e-9)
                 .map_or(0.0, |d| d.dot(&a).abs())
         });

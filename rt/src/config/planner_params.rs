@@ -5,7 +5,7 @@
 
 use super::validate::Validator;
 use planner::plant::fruit::FruitConfig;
-use planner::plant::segment::PetioleRule;
+use planner::plant::segment::{NodeRule, PetioleRule};
 use serde::{Deserialize, Serialize};
 
 /// `[planner]`: all algorithm parameters.
@@ -251,6 +251,17 @@ pub struct SegmentationConfig {
     pub petiole_attach_m: f64,
     /// Shape rule: min `|cos|` between a petiole's axis and its stem-to-centroid direction.
     pub petiole_min_radial: f64,
+    /// `"petioles"` (thesis: node count = petiole clusters), `"attachments"` (distinct stem
+    /// attachment heights of petioles and leaves) or `"organs"` (connected groups of petiole
+    /// and leaf clusters); the latter two not in the thesis, see
+    /// `planner::plant::segment::NodeRule`.
+    pub node_rule: NodeRule,
+    /// Attachments / organs rules: max horizontal distance of an organ from the stem axis.
+    pub node_attach_m: f64,
+    /// Attachments / organs rules: attachment heights closer than this are one node.
+    pub node_min_separation_m: f64,
+    /// Shape rule: also measure a petiole's distance to the stem axis extended to the root.
+    pub petiole_attach_axis: bool,
     /// Fruit detection by sphere voting (not in the thesis; `max_radius_m = 0` = off).
     pub fruit: FruitConfig,
 }
@@ -268,6 +279,10 @@ impl Default for SegmentationConfig {
             petiole_min_length_m: 0.02,
             petiole_attach_m: 0.05,
             petiole_min_radial: 0.5,
+            node_rule: NodeRule::Organs,
+            node_attach_m: 0.03,
+            node_min_separation_m: 0.025,
+            petiole_attach_axis: true,
             fruit: FruitConfig::default(),
         }
     }
@@ -376,6 +391,8 @@ impl PlannerConfig {
             v.range_f("petiole_min_length_m", s.petiole_min_length_m, 0.0, 2.0);
             v.positive_f("petiole_attach_m", s.petiole_attach_m, 2.0);
             v.range_f("petiole_min_radial", s.petiole_min_radial, 0.0, 1.0);
+            v.positive_f("node_attach_m", s.node_attach_m, 2.0);
+            v.range_f("node_min_separation_m", s.node_min_separation_m, 0.0, 1.0);
             let f = &s.fruit;
             v.range_f("fruit.max_radius_m", f.max_radius_m, 0.0, 1.0);
             if f.max_radius_m > 0.0 {

@@ -20,7 +20,7 @@ use std::time::Duration;
 /// Why a rig could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum RigError {
-    #[error("hal = \"{0}\" is not wired into phenobot yet (only \"sim\" is); see the driver / hil issues")]
+    #[error("hal = \"{0}\" is not wired into phenobot yet (\"sim\" and \"loopback\" are): the TM5-900 and UGV drivers exist, but no RealSense depth / ArUco detector backend is built, so a real mission has no camera")]
     NotWired(&'static str),
     #[error("the simulated world has no plant on the aisle side")]
     NoPlants,

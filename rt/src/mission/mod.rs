@@ -125,6 +125,8 @@ pub struct Mission {
     odom_start: Option<f64>,
     /// Odometry of the last stop (plant or search); a search stop is made `search_gap_m` on.
     search_from_odom: Option<f64>,
+    /// Re-sweeps made at the current search stop (bounded by `relocate_max`).
+    search_retries: u8,
     /// Motion tag whose rejection was already reacted to (once per tag).
     rejected_tag_seen: u32,
     /// Odometry at which the UGV stops for the detected marker (marker abeam of the base).
@@ -223,6 +225,7 @@ impl Mission {
             odom_start: None,
             search_from_odom: None,
             rejected_tag_seen: 0,
+            search_retries: 0,
             stop_at_odom: None,
             drive_dir: 1.0,
             pending_shift_m: 0.0,
@@ -1249,6 +1252,7 @@ impl Mission {
             && self.odom_m() - from >= self.p.search_gap_m
         {
             self.search_from_odom = Some(self.odom_m());
+            self.search_retries = 0;
             self.cur = None;
             self.target_marker = None;
             self.target_seen = None;
@@ -1373,7 +1377,16 @@ impl Mission {
         }
         if self.move_settled(now, io) {
             if self.cur.is_none() {
-                // A search stop found nothing: travel pose, drive on.
+                // A search stop found nothing. The board of a plant missed on the way is most
+                // likely just abeam or behind (it stood ~one spacing ahead of the last stop):
+                // sweep again half a relocation step further back, up to `relocate_max` times,
+                // then travel pose and drive on.
+                if self.search_retries < self.p.relocate_max {
+                    self.search_retries += 1;
+                    let shift = -0.5 * self.p.relocate_step_m;
+                    self.start_relocation(now, io, self.search_retries, shift);
+                    return;
+                }
                 let q = self.p.q_travel;
                 if self.command_move(now, io, q, self.p.move_speed_frac) {
                     self.enter(now, io, Phase::ToTravel, Note::None);

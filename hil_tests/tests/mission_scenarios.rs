@@ -72,11 +72,22 @@ fn s1_whole_row_over_loopback_matches_the_in_process_simulation() {
     lb.watchdogs.ugv_feedback.limit_ms = 400;
     lb.watchdogs.arm_state.limit_ms = 1000;
     lb.executor.bare_sleep_baseline_ticks = 500;
+    // The default camera resolution (not the fast tests' 212x120) for both runs: at 212x120 plant
+    // 0's top leaf tip is seen or missed depending on whether Stage 2 runs, and a few cm of
+    // real-time stop-position difference flips that (0.756 vs 0.667 m in one CI run).
+    let full_res = |c: &mut Config| {
+        let d = Config::default();
+        c.sim.camera_width = d.sim.camera_width;
+        c.sim.camera_height = d.sim.camera_height;
+        c.pools.frame_capacity_points = d.sim.camera_width * d.sim.camera_height;
+    };
+    full_res(&mut lb);
     let dir = out_dir("loopback-row");
     let t0 = Instant::now();
     let res_lb = run_req(RunRequest::new(lb, dir.clone()));
     eprintln!("loopback row: {:.1} s wall", t0.elapsed().as_secs_f64());
-    let sim = sim_config(plants, 1);
+    let mut sim = sim_config(plants, 1);
+    full_res(&mut sim);
     let res_sim = run_req(RunRequest::new(sim, out_dir("loopback-row-sim")));
 
     let recs = read_log(&res_lb);

@@ -434,28 +434,15 @@ impl Mission {
     /// A motion that will not complete (timed out or rejected): the configured reaction
     /// (`[watchdogs.motion_timeout]`).
     fn motion_failed(&mut self, now: Duration, io: &mut Io, note: Note) {
-        {
-            match self.p.motion_timeout_reaction {
-                Reaction::SafeStop | Reaction::Pause => {
-                    self.safe_stop(now, io, SafeCause::Fault, note)
-                }
-                Reaction::AbortPlant => {
-                    let _ = io.arm.command(ArmCommand::StopAndClear);
-                    self.fail_plant(now, io, PlantStatus::DriverFault, note);
-                }
-                Reaction::Log => {
-                    self.move_since = now;
-                    self.emit(
-                        io,
-                        Telemetry::Phase {
-                            t: now,
-                            plant: self.cur.map(|c| c.idx),
-                            marker_id: self.cur.map(|c| c.marker_id),
-                            phase: self.phase,
-                            note,
-                        },
-                    );
-                }
+        match self.p.motion_timeout_reaction {
+            Reaction::SafeStop | Reaction::Pause => self.safe_stop(now, io, SafeCause::Fault, note),
+            Reaction::AbortPlant => {
+                let _ = io.arm.command(ArmCommand::StopAndClear);
+                self.fail_plant(now, io, PlantStatus::DriverFault, note);
+            }
+            Reaction::Log => {
+                self.move_since = now;
+                self.note(now, io, note);
             }
         }
     }
@@ -868,7 +855,7 @@ impl Mission {
                 // The mission holds (no new step) until the input is fresh again; the pause is
                 // recorded once per trip.
                 if first {
-                    self.note_in_place(now, io, Note::Watchdog(t));
+                    self.note(now, io, Note::Watchdog(t));
                 }
                 true
             }
@@ -884,7 +871,7 @@ impl Mission {
             }
             Reaction::Log => {
                 if first {
-                    self.note_in_place(now, io, Note::Watchdog(t));
+                    self.note(now, io, Note::Watchdog(t));
                 }
                 false
             }
@@ -1669,6 +1656,7 @@ impl Mission {
         }
     }
 
+    /// Records `note` against the current phase without changing it.
     fn note(&mut self, now: Duration, io: &Io, note: Note) {
         self.emit(
             io,
@@ -1990,20 +1978,6 @@ impl Mission {
                 self.finish_plant(now, io, PlantStatus::Done);
             }
         }
-    }
-
-    /// Records `note` against the current phase without changing it.
-    fn note_in_place(&mut self, now: Duration, io: &mut Io, note: Note) {
-        self.emit(
-            io,
-            Telemetry::Phase {
-                t: now,
-                plant: self.cur.map(|c| c.idx),
-                marker_id: self.cur.map(|c| c.marker_id),
-                phase: self.phase,
-                note,
-            },
-        );
     }
 
     fn start_segment(&mut self, now: Duration, io: &mut Io) {

@@ -76,7 +76,7 @@ pub fn read_logged_run(path: &Path) -> Result<LoggedRun, ReplayError> {
             }
             Record::Telemetry(_) => out.telemetry += 1,
             Record::Plant(p) => out.plants.push(*p),
-            Record::TickHistograms(t) => out.ticks = Some(t),
+            Record::TickHistograms(t) => out.ticks = Some(*t),
             Record::Summary(s) => {
                 out.faults = s.faults.into_iter().collect();
                 out.ended = Some(s.ended);

@@ -29,7 +29,7 @@ use hal::{Clock, RealClock, VirtualClock};
 use planner::Channels;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -352,6 +352,22 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         }),
     }));
     let _ = go_tx.send(());
+    // The sleep canary (real clock): the lateness baseline under the mission's own load.
+    let canary_stop = Arc::new(AtomicBool::new(false));
+    let canary = (!virtual_clock && cfg.executor.bare_sleep_concurrent)
+        .then(|| {
+            let (clock, stop) = (clock.clone(), canary_stop.clone());
+            std::thread::Builder::new()
+                .name("sleep-canary".into())
+                .spawn(move || {
+                    let _ = os::apply(&RtRequest {
+                        mlockall: false,
+                        ..rt_req
+                    });
+                    crate::exec::run_sleep_canary(&*clock, f64::from(rate), policy, &stop).0
+                })
+        })
+        .transpose()?;
     // Driver counters into the log once a second while the mission runs (real clock only:
     // a simulated rig has no drivers).
     let log_counters = |t: Duration| {
@@ -378,6 +394,11 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         }
     }
     let (stats, counters, mission_s, bare) = rt.join().map_err(|_| RunError::Thread("rt"))?;
+    canary_stop.store(true, Ordering::Relaxed);
+    let canary = match canary {
+        Some(h) => Some(h.join().map_err(|_| RunError::Thread("sleep-canary"))?),
+        None => None,
+    };
     // Let the workers finish what is queued (FinishPlant of the last plant), then stop them.
     while links.planner_in_flight.load(Ordering::Acquire) != 0 {
         std::thread::sleep(Duration::from_millis(1));
@@ -388,7 +409,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     let mut records: Vec<PlantRecord> = rx.try_iter().collect();
     records.sort_by_key(|r| r.plant);
 
-    let ticks = tick_histograms(rate, &stats, bare.as_ref());
+    let ticks = tick_histograms(rate, &stats, bare.as_ref(), canary.as_ref());
     let mut faults = fault_counts(&counters, &links, &pool, &stats);
     for c in &rig.counters {
         for (k, v) in (c.read)() {
@@ -419,7 +440,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     } else {
         ticks.clone()
     };
-    log.log_at(t_close, Record::TickHistograms(logged_ticks));
+    log.log_at(t_close, Record::TickHistograms(Box::new(logged_ticks)));
     log.log_at(
         t_close,
         Record::Summary(RunSummary {
@@ -473,7 +494,12 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
 }
 
 /// The flight log's tick histograms of a run.
-fn tick_histograms(rate_hz: u32, st: &TickStats, bare: Option<&Histogram>) -> TickHistograms {
+fn tick_histograms(
+    rate_hz: u32,
+    st: &TickStats,
+    bare: Option<&Histogram>,
+    canary: Option<&Histogram>,
+) -> TickHistograms {
     TickHistograms {
         rate_hz,
         ticks: st.ticks,
@@ -482,6 +508,7 @@ fn tick_histograms(rate_hz: u32, st: &TickStats, bare: Option<&Histogram>) -> Ti
         lateness: HistogramRecord::from_exec(&st.lateness),
         work: HistogramRecord::from_exec(&st.work),
         bare_sleep: bare.map(HistogramRecord::from_exec),
+        bare_sleep_concurrent: canary.map(HistogramRecord::from_exec),
     }
 }
 

@@ -56,16 +56,18 @@ pub enum TimingGate {
 }
 
 /// Replaces the absolute tick-timing violations by the relative one (see [`Args::timing`]).
+/// The baseline is the sleep canary that ran beside the rt thread for the whole mission when
+/// the log has it (same load), else the pre-mission bare sleep loop.
 /// Lateness below 1 ms at p99 is never a relative violation (a near-zero baseline).
 pub fn relative_timing(a: &mut AuditReport, ratio: f64) {
     a.violations
         .retain(|v| !(v.starts_with("tick work p99.9") || v.contains("ticks woke >=")));
     if let Some(t) = &a.ticks {
-        if let Some(b) = &t.bare_sleep_lateness {
+        if let Some((name, b)) = t.timing_baseline() {
             let limit = (ratio * b.p99_us).max(1000.0);
             if t.lateness.p99_us > limit {
                 a.violations.push(format!(
-                    "tick lateness p99 {:.1} us > {ratio} x bare-sleep p99 {:.1} us",
+                    "tick lateness p99 {:.1} us > {ratio} x {name} p99 {:.1} us",
                     t.lateness.p99_us, b.p99_us
                 ));
             }
@@ -122,7 +124,21 @@ pub struct TickAudit {
     pub lateness: Percentiles,
     pub work: Percentiles,
     pub deadline_misses: u64,
+    /// The bare sleep loop on the rt thread just before the mission.
     pub bare_sleep_lateness: Option<Percentiles>,
+    /// The sleep canary beside the rt thread over the whole mission.
+    pub canary_lateness: Option<Percentiles>,
+}
+
+impl TickAudit {
+    /// The lateness baseline of the relative gate: the canary if the run had one.
+    pub fn timing_baseline(&self) -> Option<(&'static str, &Percentiles)> {
+        match (&self.canary_lateness, &self.bare_sleep_lateness) {
+            (Some(c), _) => Some(("sleep-canary", c)),
+            (None, Some(b)) => Some(("bare-sleep", b)),
+            (None, None) => None,
+        }
+    }
 }
 
 /// One planner job kind.
@@ -206,7 +222,7 @@ pub fn audit(
     for r in records {
         match r {
             Record::RunInfo(i) => a.clock = i.clock.clone(),
-            Record::TickHistograms(h) => hists = Some(h),
+            Record::TickHistograms(h) => hists = Some(&**h),
             Record::Telemetry(t) => {
                 last_t = last_t.max(rt::flightlog::telemetry_time(t));
                 match *t {
@@ -312,6 +328,7 @@ pub fn audit(
             work: Percentiles::of_hist(&h.work),
             deadline_misses: h.lateness.count_at_least_ns(miss_ns),
             bare_sleep_lateness: h.bare_sleep.as_ref().map(Percentiles::of_hist),
+            canary_lateness: h.bare_sleep_concurrent.as_ref().map(Percentiles::of_hist),
         })
     } else if let Some(Telemetry::Ticks {
         ticks,
@@ -341,6 +358,7 @@ pub fn audit(
             work: p(work_p99_ns, work_max_ns),
             deadline_misses: u64::from(late_max_ns >= miss_ns),
             bare_sleep_lateness: None,
+            canary_lateness: None,
         })
     } else {
         None
@@ -457,11 +475,20 @@ pub fn render(a: &AuditReport) -> String {
         let _ = writeln!(s, "  lateness  {}", fmt_p(&t.lateness));
         let _ = writeln!(s, "  work      {}", fmt_p(&t.work));
         if let Some(b) = &t.bare_sleep_lateness {
-            let _ = writeln!(s, "  bare sleep lateness {}", fmt_p(b));
+            let _ = writeln!(s, "  bare sleep lateness (before the mission) {}", fmt_p(b));
+        }
+        if let Some(c) = &t.canary_lateness {
+            let _ = writeln!(
+                s,
+                "  sleep canary lateness (during the mission) {}",
+                fmt_p(c)
+            );
+        }
+        if let Some((name, b)) = t.timing_baseline() {
             if b.p99_us > 0.0 {
                 let _ = writeln!(
                     s,
-                    "  lateness p99 / bare-sleep p99 = {:.2} (issue 6 target <= 2)",
+                    "  lateness p99 / {name} p99 = {:.2} (issue 6 target <= 2)",
                     t.lateness.p99_us / b.p99_us
                 );
             }
@@ -580,6 +607,7 @@ mod tests {
             lateness: HistogramRecord::from_exec(&l),
             work: HistogramRecord::from_exec(&w),
             bare_sleep: None,
+            bare_sleep_concurrent: None,
         }
     }
 
@@ -597,7 +625,7 @@ mod tests {
     fn clean_log_passes() {
         let cfg = Config::default();
         let recs = vec![
-            Record::TickHistograms(hists(20, 30)),
+            Record::TickHistograms(Box::new(hists(20, 30))),
             job(JobKind::Segment, JobStatus::Done, 1_000_000),
         ];
         let a = audit(&recs, &[], &cfg, 0, 1.25);
@@ -613,7 +641,7 @@ mod tests {
         let mut cfg = Config::default();
         cfg.executor.tick_work_budget_us = 8;
         let recs = vec![
-            Record::TickHistograms(hists(20, 5_000)),
+            Record::TickHistograms(Box::new(hists(20, 5_000))),
             // segment budget 5000 ms; 7 s is over 1.25x
             job(JobKind::Segment, JobStatus::BudgetExhausted, 7_000_000),
         ];
@@ -627,6 +655,56 @@ mod tests {
         // the late tick is tolerated when allowed
         let a = audit(&recs, &[], &cfg, 1, 10.0);
         assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
+    }
+
+    /// A lateness histogram whose p99 is about `p99_us` (1 % of 10,000 samples at that value).
+    fn lateness_hist(p99_us: u64) -> HistogramRecord {
+        let mut h = rt::exec::Histogram::new();
+        for k in 0..10_000u64 {
+            let us = if k < 9_850 { 20 } else { p99_us };
+            h.record(Duration::from_micros(us));
+        }
+        HistogramRecord::from_exec(&h)
+    }
+
+    #[test]
+    fn relative_gate_uses_the_canary_when_the_log_has_one() {
+        let cfg = Config::default();
+        let mut h = hists(20, 30);
+        h.lateness = lateness_hist(4_000);
+        // Quiet before the mission, busy during it: only the pre-mission loop -> violation.
+        h.bare_sleep = Some(lateness_hist(900));
+        let mut a = audit(
+            &[Record::TickHistograms(Box::new(h.clone()))],
+            &[],
+            &cfg,
+            100,
+            1.25,
+        );
+        relative_timing(&mut a, 2.0);
+        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
+        assert!(a.violations[0].contains("bare-sleep"), "{:?}", a.violations);
+        // The canary saw the same load as the rt thread: within 2x -> pass.
+        h.bare_sleep_concurrent = Some(lateness_hist(3_000));
+        let mut a = audit(
+            &[Record::TickHistograms(Box::new(h.clone()))],
+            &[],
+            &cfg,
+            100,
+            1.25,
+        );
+        relative_timing(&mut a, 2.0);
+        assert!(a.violations.is_empty(), "{:?}", a.violations);
+        // ... and the gate still fails a tick that is late on its own account.
+        h.bare_sleep_concurrent = Some(lateness_hist(1_500));
+        let mut a = audit(&[Record::TickHistograms(Box::new(h))], &[], &cfg, 100, 1.25);
+        relative_timing(&mut a, 2.0);
+        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
+        assert!(
+            a.violations[0].contains("sleep-canary"),
+            "{:?}",
+            a.violations
+        );
     }
 
     #[test]
@@ -664,7 +742,7 @@ mod tests {
             ph(2000, Phase::Sweep),
             ph(5000, Phase::DriveRow),
             ph(6000, Phase::EndOfRow),
-            Record::TickHistograms(hists(5, 5)),
+            Record::TickHistograms(Box::new(hists(5, 5))),
         ];
         let a = audit(&recs, &[], &cfg, 0, 1.25);
         let get = |g: &str| a.phases.iter().find(|p| p.group == g).unwrap().total_s;

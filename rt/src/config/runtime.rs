@@ -84,6 +84,11 @@ pub struct ExecutorConfig {
     /// (same priority / CPU) before the mission, the lateness baseline of the timing audit
     /// (issue 6 "tick lateness p99 within 2x of a bare sleep loop"). 0 = skip.
     pub bare_sleep_baseline_ticks: u32,
+    /// Real clock only: run the sleep canary (`crate::exec::canary`) for the whole mission, an
+    /// idle executor at the same rate and skip policy on a sibling thread with the rt thread's
+    /// priority and CPU; its lateness is the baseline the audit's relative timing gate uses
+    /// (same load as the mission, unlike the short pre-mission loop).
+    pub bare_sleep_concurrent: bool,
     pub rt: RtOptions,
     pub virtual_costs: VirtualCosts,
 }
@@ -121,6 +126,7 @@ impl Default for ExecutorConfig {
             deadline_miss_us: 1000,
             summary_period_ms: 1000,
             bare_sleep_baseline_ticks: 1000,
+            bare_sleep_concurrent: true,
             rt: RtOptions::default(),
             virtual_costs: VirtualCosts::default(),
         }

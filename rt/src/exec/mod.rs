@@ -19,9 +19,11 @@
 //!   due so that the results are delivered at deterministic virtual times (see
 //!   `crate::queues::Inbox`). That wait is done by the executor between ticks, never in the tick.
 
+pub mod canary;
 pub mod histogram;
 pub mod os;
 
+pub use canary::run_sleep_canary;
 pub use histogram::Histogram;
 
 use hal::Clock;

@@ -30,7 +30,7 @@ pub enum Record {
     /// The full report of one plant (also the input of `phenobot replay` comparisons).
     Plant(Box<PlantReport>),
     /// Whole-run tick lateness / work histograms (written at the end of the run).
-    TickHistograms(TickHistograms),
+    TickHistograms(Box<TickHistograms>),
     /// End-of-run summary (absent when the process was killed).
     Summary(RunSummary),
 }
@@ -175,8 +175,11 @@ pub struct TickHistograms {
     pub lateness: HistogramRecord,
     /// Tick work time.
     pub work: HistogramRecord,
-    /// A bare absolute-deadline sleep loop measured in the same run (the lateness baseline).
+    /// A bare absolute-deadline sleep loop measured on the rt thread just before the mission.
     pub bare_sleep: Option<HistogramRecord>,
+    /// The sleep canary's lateness over the whole mission (`crate::exec::canary`): the
+    /// baseline under the same load as the rt thread.
+    pub bare_sleep_concurrent: Option<HistogramRecord>,
 }
 
 /// End-of-run summary.

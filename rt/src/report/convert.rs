@@ -234,6 +234,10 @@ impl TimingReport {
                 .bare_sleep
                 .as_ref()
                 .map(|b: &HistogramRecord| us(b.percentile_ns(0.99))),
+            canary_p99_us: t
+                .bare_sleep_concurrent
+                .as_ref()
+                .map(|b: &HistogramRecord| us(b.percentile_ns(0.99))),
         }
     }
 }

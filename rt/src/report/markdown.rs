@@ -237,7 +237,16 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             t.work_p50_us, t.work_p99_us, t.work_p999_us, t.work_max_us
         );
         if let Some(b) = t.bare_sleep_p99_us {
-            let _ = writeln!(s, "\nBare sleep loop lateness p99: {b:.1} us.");
+            let _ = writeln!(
+                s,
+                "\nBare sleep loop (before the mission) lateness p99: {b:.1} us."
+            );
+        }
+        if let Some(c) = t.canary_p99_us {
+            let _ = writeln!(
+                s,
+                "\nSleep canary (during the mission) lateness p99: {c:.1} us."
+            );
         }
     }
     if !run.faults.is_empty() {

@@ -80,6 +80,7 @@ fn ticks() -> TickHistograms {
         lateness: HistogramRecord::from_exec(&h),
         work: HistogramRecord::from_exec(&w),
         bare_sleep: None,
+        bare_sleep_concurrent: None,
     }
 }
 

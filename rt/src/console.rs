@@ -59,6 +59,9 @@ pub fn summary_line(run: &RunReport, report_path: &std::path::Path) -> String {
     }
     if let Some(t) = &run.timing {
         s.push_str(&format!(" | tick work p99.9 {:.1} us", t.work_p999_us));
+        if let Some(c) = t.work_cpu_p999_us {
+            s.push_str(&format!(" (CPU {c:.1} us)"));
+        }
     }
     s.push_str(&format!(" | report {}", report_path.display()));
     s

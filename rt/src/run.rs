@@ -435,6 +435,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         TickHistograms {
             lateness: HistogramRecord::default(),
             work: HistogramRecord::default(),
+            work_cpu: HistogramRecord::default(),
             ..ticks.clone()
         }
     } else {
@@ -507,6 +508,7 @@ fn tick_histograms(
         skipped: st.skipped_ticks,
         lateness: HistogramRecord::from_exec(&st.lateness),
         work: HistogramRecord::from_exec(&st.work),
+        work_cpu: HistogramRecord::from_exec(&st.work_cpu),
         bare_sleep: bare.map(HistogramRecord::from_exec),
         bare_sleep_concurrent: canary.map(HistogramRecord::from_exec),
     }

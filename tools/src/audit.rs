@@ -123,6 +123,8 @@ pub struct TickAudit {
     pub skipped: u64,
     pub lateness: Percentiles,
     pub work: Percentiles,
+    /// Tick work as rt-thread CPU time (no preemption); `None` when the log has none.
+    pub work_cpu: Option<Percentiles>,
     pub deadline_misses: u64,
     /// The bare sleep loop on the rt thread just before the mission.
     pub bare_sleep_lateness: Option<Percentiles>,
@@ -326,6 +328,7 @@ pub fn audit(
             skipped: h.skipped,
             lateness: Percentiles::of_hist(&h.lateness),
             work: Percentiles::of_hist(&h.work),
+            work_cpu: (h.work_cpu.n > 0).then(|| Percentiles::of_hist(&h.work_cpu)),
             deadline_misses: h.lateness.count_at_least_ns(miss_ns),
             bare_sleep_lateness: h.bare_sleep.as_ref().map(Percentiles::of_hist),
             canary_lateness: h.bare_sleep_concurrent.as_ref().map(Percentiles::of_hist),
@@ -356,6 +359,7 @@ pub fn audit(
             skipped,
             lateness: p(late_p99_ns, late_max_ns),
             work: p(work_p99_ns, work_max_ns),
+            work_cpu: None,
             deadline_misses: u64::from(late_max_ns >= miss_ns),
             bare_sleep_lateness: None,
             canary_lateness: None,
@@ -474,6 +478,9 @@ pub fn render(a: &AuditReport) -> String {
         );
         let _ = writeln!(s, "  lateness  {}", fmt_p(&t.lateness));
         let _ = writeln!(s, "  work      {}", fmt_p(&t.work));
+        if let Some(c) = &t.work_cpu {
+            let _ = writeln!(s, "  work CPU  {} (rt-thread CPU time)", fmt_p(c));
+        }
         if let Some(b) = &t.bare_sleep_lateness {
             let _ = writeln!(s, "  bare sleep lateness (before the mission) {}", fmt_p(b));
         }
@@ -606,6 +613,7 @@ mod tests {
             skipped: 0,
             lateness: HistogramRecord::from_exec(&l),
             work: HistogramRecord::from_exec(&w),
+            work_cpu: HistogramRecord::from_exec(&w),
             bare_sleep: None,
             bare_sleep_concurrent: None,
         }

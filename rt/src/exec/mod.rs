@@ -65,8 +65,13 @@ pub struct TickStats {
     pub skipped_ticks: u64,
     /// Wake-up lateness on the process clock.
     pub lateness: Histogram,
-    /// Work time of the tick body (monotonic clock).
+    /// Work time of the tick body (monotonic clock): includes any time the thread was
+    /// preempted inside the tick.
     pub work: Histogram,
+    /// CPU time the rt thread itself spent in the tick body (`CLOCK_THREAD_CPUTIME_ID`): the
+    /// tick's own cost, without preemption by other threads or processes. Empty where the
+    /// clock is unavailable.
+    pub work_cpu: Histogram,
 }
 
 /// The fixed-rate loop.
@@ -106,8 +111,13 @@ impl<'c> Executor<'c> {
                 .lateness
                 .record(now.checked_sub(deadline).unwrap_or_default());
             let t0 = Instant::now();
+            let c0 = thread_cpu_time();
             let ctl = body.tick(now, k);
+            let c1 = thread_cpu_time();
             self.stats.work.record(t0.elapsed());
+            if let (Some(c0), Some(c1)) = (c0, c1) {
+                self.stats.work_cpu.record(c1.saturating_sub(c0));
+            }
             self.stats.ticks += 1;
             k += 1;
             if ctl == TickControl::Stop || self.max_ticks.is_some_and(|m| self.stats.ticks >= m) {
@@ -136,6 +146,19 @@ impl<'c> Executor<'c> {
             deadline = next;
         }
     }
+}
+
+/// CPU time consumed by the calling thread (`clock_gettime(CLOCK_THREAD_CPUTIME_ID)`: a
+/// non-blocking call that neither allocates nor locks); `None` if the OS refuses it.
+#[allow(unsafe_code)]
+pub fn thread_cpu_time() -> Option<Duration> {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec for the duration of the call.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
 }
 
 /// Measures a bare absolute-deadline sleep loop (no work) on `clock` for `ticks` periods: the

@@ -173,8 +173,10 @@ pub struct TickHistograms {
     pub skipped: u64,
     /// Wake-up lateness on the process clock.
     pub lateness: HistogramRecord,
-    /// Tick work time.
+    /// Tick work time (wall, monotonic clock; includes preemption inside the tick).
     pub work: HistogramRecord,
+    /// Tick work as CPU time of the rt thread (without preemption).
+    pub work_cpu: HistogramRecord,
     /// A bare absolute-deadline sleep loop measured on the rt thread just before the mission.
     pub bare_sleep: Option<HistogramRecord>,
     /// The sleep canary's lateness over the whole mission (`crate::exec::canary`): the

@@ -230,6 +230,9 @@ impl TimingReport {
             work_p99_us: us(w.percentile_ns(0.99)),
             work_p999_us: us(w.percentile_ns(0.999)),
             work_max_us: us(w.max_ns),
+            work_cpu_p99_us: (t.work_cpu.n > 0).then(|| us(t.work_cpu.percentile_ns(0.99))),
+            work_cpu_p999_us: (t.work_cpu.n > 0).then(|| us(t.work_cpu.percentile_ns(0.999))),
+            work_cpu_max_us: (t.work_cpu.n > 0).then(|| us(t.work_cpu.max_ns)),
             bare_sleep_p99_us: t
                 .bare_sleep
                 .as_ref()

@@ -236,6 +236,14 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             "| work (us) | {:.1} | {:.1} | {:.1} | {:.1} |",
             t.work_p50_us, t.work_p99_us, t.work_p999_us, t.work_max_us
         );
+        if let (Some(p99), Some(p999), Some(max)) =
+            (t.work_cpu_p99_us, t.work_cpu_p999_us, t.work_cpu_max_us)
+        {
+            let _ = writeln!(
+                s,
+                "| work, rt-thread CPU time (us) | - | {p99:.1} | {p999:.1} | {max:.1} |"
+            );
+        }
         if let Some(b) = t.bare_sleep_p99_us {
             let _ = writeln!(
                 s,

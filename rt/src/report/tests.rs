@@ -79,6 +79,7 @@ fn ticks() -> TickHistograms {
         skipped: 2,
         lateness: HistogramRecord::from_exec(&h),
         work: HistogramRecord::from_exec(&w),
+        work_cpu: HistogramRecord::default(),
         bare_sleep: None,
         bare_sleep_concurrent: None,
     }

@@ -241,6 +241,10 @@ pub struct TimingReport {
     pub work_p99_us: f64,
     pub work_p999_us: f64,
     pub work_max_us: f64,
+    /// Tick work as rt-thread CPU time (no preemption), p99 / p99.9 / max; `None` if not measured.
+    pub work_cpu_p99_us: Option<f64>,
+    pub work_cpu_p999_us: Option<f64>,
+    pub work_cpu_max_us: Option<f64>,
     /// Bare sleep loop before the mission, lateness p99.
     pub bare_sleep_p99_us: Option<f64>,
     /// Sleep canary beside the rt thread during the mission, lateness p99.

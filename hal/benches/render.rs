@@ -4,7 +4,9 @@
 //! Before criterion runs, each view is also rendered 40 times (`RENDER_LOOP_FRAMES`) in a plain loop that prints the
 //! wall time and the CPU time of this thread per frame (Linux `/proc/thread-self/schedstat`):
 //! on a shared, loaded machine the CPU time is the figure that does not include waiting for a
-//! core.
+//! core. In the same loop a baseline — a plain per-pixel closest-hit BVH ray cast of the same
+//! scene and pose — is timed, so the ratio is a figure that a loaded machine does not distort;
+//! each view prints one JSON line.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hal::sim::{view_pose, CameraMount, SimConfig, SimDepthCamera, SimShared, SimWorld, View};
@@ -82,6 +84,33 @@ fn hash_frames() {
     println!("hash of {n_frames} frames: {all:016x}");
 }
 
+/// Closest-hit BVH ray cast of every pixel from `t_g_c` (`SimWorld::cast`); returns the number
+/// of pixels with a hit within `zmax`.
+fn baseline_cast(
+    world: &SimWorld,
+    cam: &SimDepthCamera,
+    t_g_c: &nalgebra::Isometry3<f64>,
+    zmax: f32,
+) -> usize {
+    use hal::DepthCamera;
+    let intr = cam.intrinsics();
+    let tf = t_g_c.cast::<f32>();
+    let rot = tf.rotation.to_rotation_matrix();
+    let o = tf.translation.vector;
+    let mut hits = 0;
+    for v in 0..intr.height as usize {
+        for u in 0..intr.width as usize {
+            let d = nalgebra::Vector3::new(
+                ((u as f64 - intr.cx) / intr.fx) as f32,
+                ((v as f64 - intr.cy) / intr.fy) as f32,
+                1.0,
+            );
+            hits += usize::from(world.cast(&o, &(rot * d), 1e-3, zmax).is_some());
+        }
+    }
+    std::hint::black_box(hits)
+}
+
 fn bench_render(c: &mut Criterion) {
     if std::env::var_os("RENDER_HASH").is_some() {
         hash_frames();
@@ -116,10 +145,27 @@ fn bench_render(c: &mut Criterion) {
         let cpu_ms = c0
             .zip(thread_cpu_ns())
             .map(|(a, b)| (b - a) as f64 * 1e-6 / frames as f64);
+        // Baseline in the same run, same scene and pose: a plain closest-hit ray cast through
+        // the BVH for every pixel (visibility only: no noise, dropouts, shading or output), the
+        // straightforward renderer the visibility pass is checked against (sim_render_raster).
+        let base_frames = (frames / 4).max(1);
+        let (bc0, bt0) = (thread_cpu_ns(), Instant::now());
+        let mut hits = 0usize;
+        for _ in 0..base_frames {
+            hits = baseline_cast(&world, &cam, &pose, cfg.camera.max_range_m as f32);
+        }
+        let base_wall_ms = bt0.elapsed().as_secs_f64() * 1e3 / base_frames as f64;
+        let base_cpu_ms = bc0
+            .zip(thread_cpu_ns())
+            .map(|(a, b)| (b - a) as f64 * 1e-6 / base_frames as f64);
         let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+        let f = |x: Option<f64>| x.map_or("null".into(), |c| format!("{c:.3}"));
         println!(
-            "render_848x480_1.5m_{name}: {frames} frames, wall {wall_ms:.2} ms/frame, thread CPU {} ms/frame, loadavg {}",
-            cpu_ms.map_or("n/a".into(), |c| format!("{c:.2}")),
+            "{{\"bench\":\"render_848x480_1.5m_{name}\",\"frames\":{frames},\"points\":{},\"wall_ms\":{wall_ms:.3},\"thread_cpu_ms\":{},\"target_ms\":30,\"baseline\":\"per-pixel BVH cast\",\"baseline_frames\":{base_frames},\"baseline_hits\":{hits},\"baseline_wall_ms\":{base_wall_ms:.3},\"baseline_thread_cpu_ms\":{},\"speedup_cpu\":{},\"loadavg\":\"{}\"}}",
+            cam.last_truth().len(),
+            f(cpu_ms),
+            f(base_cpu_ms),
+            f(cpu_ms.zip(base_cpu_ms).map(|(r, b)| b / r)),
             load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
         );
         c.bench_function(&format!("render_848x480_1.5m_{name}"), |b| {

@@ -199,12 +199,24 @@ fn board_view(rig: &SimRig, plant: usize, d: f64) -> nalgebra::Isometry3<f64> {
 fn marker_noise_matches_the_configured_model() {
     let cfg = SimConfig::default();
     let mut rig = SimRig::new(&cfg, 9);
-    let plant = 3;
+    // A board whose line of sight from both test views is clear (whether a leaf hides a board
+    // from this fixed 30° view depends on the seeded plant geometry, not on the noise model).
+    let mut probe = heapless::Vec::new();
+    let plant = (0..cfg.world.slots_per_side)
+        .find(|&i| {
+            [1.1, 0.5].iter().all(|&d| {
+                rig.markers
+                    .detect_from(&board_view(&rig, i, d), ms(0), &mut probe);
+                probe.iter().any(|m| m.id == i as u32 + 1)
+            })
+        })
+        .expect("no aisle-side board is visible from the test views");
     for d in [1.1, 0.5] {
         let pose = board_view(&rig, plant, d);
         let truth = pose.inverse() * rig.truth.world.markers()[plant].t_g_m;
         let n = 2000;
         let mut samples = Vec::with_capacity(n);
+        let mut rot = Vec::with_capacity(n);
         let mut out = heapless::Vec::new();
         for k in 0..n {
             rig.markers.detect_from(&pose, ms(k as u64), &mut out);
@@ -213,6 +225,20 @@ fn marker_noise_matches_the_configured_model() {
                 .find(|m| m.id == plant as u32 + 1)
                 .expect("board not detected");
             samples.push(det.t_c_m.translation.vector - truth.translation.vector);
+            rot.push((det.t_c_m.rotation * truth.rotation.inverse()).scaled_axis());
+        }
+        // rotation noise: per-axis std of the error's scaled axis vs the configured model
+        let sr = cfg.markers.sigma_rot_ref_rad * (d / cfg.markers.ref_distance_m).powi(2);
+        for ax in 0..3 {
+            let std = (rot.iter().map(|r| r[ax].powi(2)).sum::<f64>() / n as f64).sqrt();
+            eprintln!(
+                "plant {plant} d={d} rot axis {ax}: std/model = {:.4}",
+                std / sr
+            );
+            assert!(
+                (std / sr - 1.0).abs() < 0.1,
+                "d={d} rot axis {ax}: {std} vs {sr}"
+            );
         }
         let mean: Vector3<f64> = samples.iter().sum::<Vector3<f64>>() / n as f64;
         let sigma = rig.markers.sigma_pos_m(d);
@@ -223,6 +249,10 @@ fn marker_noise_matches_the_configured_model() {
                 .sum::<f64>()
                 / (n - 1) as f64;
             let std = var.sqrt();
+            eprintln!(
+                "plant {plant} d={d} pos axis {ax}: std/model = {:.4}",
+                std / sigma
+            );
             assert!(
                 (std / sigma - 1.0).abs() < 0.1,
                 "d={d} axis {ax}: std {std} vs model {sigma}"

@@ -160,6 +160,84 @@ pub fn grow_plant<R: Rng>(cfg: &PlantConfig, rng: &mut R, cap_m: f64) -> PlantMo
     grow_once(cfg, &mut r, target)
 }
 
+/// Node heights along a stem span of `span_m`: `n` internodes (base -> first node, then node to
+/// node) that each lie in `internode_m` = [imin, imax] and add up to exactly `span_m`
+/// (issue 5 "World": nodes every 4–8 cm, 8–25 nodes; ALGORITHMS.md §6.6: ~25 nodes at ~1.6 m).
+///
+/// `n` is drawn uniformly among the counts that admit such internodes,
+/// `ceil(span / imax) ..= floor(span / imin)`, intersected with `nodes_range`. When the span is too
+/// short (or too long) for `nodes_range`, the internode range wins and `n` is the admissible count
+/// nearest to `nodes_range`. The internodes are uniform draws in [imin, imax], then moved towards
+/// the bound on the side of the deficit in proportion to their headroom, which keeps each one in
+/// range while the sum becomes `span_m`.
+pub fn node_heights<R: Rng>(
+    rng: &mut R,
+    span_m: f64,
+    internode_m: [f64; 2],
+    nodes_range: [usize; 2],
+) -> Vec<f64> {
+    let [imin, imax] = internode_m;
+    if span_m <= 0.0 || imin <= 0.0 || imax < imin {
+        return Vec::new();
+    }
+    // admissible counts: n * imin <= span <= n * imax (tiny slack for float rounding)
+    let n_lo = ((span_m / imax - 1e-9).ceil() as usize).max(1);
+    let n_hi = ((span_m / imin + 1e-9).floor() as usize).max(n_lo);
+    let lo = n_lo.max(nodes_range[0]);
+    let hi = n_hi.min(nodes_range[1].max(nodes_range[0]));
+    let n = if lo <= hi {
+        if hi > lo {
+            rng.gen_range(lo..=hi)
+        } else {
+            lo
+        }
+    } else if n_hi < nodes_range[0] {
+        n_hi // too short for the minimum count: as many nodes as the internode range allows
+    } else {
+        n_lo // too tall for the maximum count
+    };
+    let mut w: Vec<f64> = (0..n)
+        .map(|_| {
+            if imax > imin {
+                rng.gen_range(imin..imax)
+            } else {
+                imin
+            }
+        })
+        .collect();
+    let sum: f64 = w.iter().sum();
+    let deficit = span_m - sum;
+    let room: f64 = if deficit >= 0.0 {
+        w.iter().map(|x| imax - x).sum()
+    } else {
+        w.iter().map(|x| x - imin).sum()
+    };
+    if room > 0.0 {
+        // fraction of the available headroom to use; in [0, 1] when n is admissible
+        let f = (deficit.abs() / room).min(1.0);
+        for x in &mut w {
+            *x += if deficit >= 0.0 {
+                (imax - *x) * f
+            } else {
+                -(*x - imin) * f
+            };
+        }
+    }
+    let total: f64 = w.iter().sum();
+    if (total - span_m).abs() > 1e-9 {
+        // no admissible count (span shorter than one `imin`): keep the nodes on the stem
+        let k = span_m / total;
+        w.iter_mut().for_each(|x| *x *= k);
+    }
+    let mut z = 0.0;
+    w.iter()
+        .map(|x| {
+            z += x;
+            z
+        })
+        .collect()
+}
+
 fn grow_once<R: Rng>(cfg: &PlantConfig, rng: &mut R, stem_len: f64) -> PlantModel {
     let mut prims = Vec::new();
     let sway = Sway {
@@ -201,22 +279,11 @@ fn grow_once<R: Rng>(cfg: &PlantConfig, rng: &mut R, stem_len: f64) -> PlantMode
     }
 
     // --- nodes ---
-    let [imin, imax] = cfg.internode_range_m;
-    let lo = ((stem_len / (0.5 * (imin + imax))).ceil() as usize)
-        .clamp(cfg.nodes_range[0], cfg.nodes_range[1]);
-    let hi = ((stem_len / imin).floor() as usize).clamp(cfg.nodes_range[0], cfg.nodes_range[1]);
-    let n_nodes = if hi > lo { rng.gen_range(lo..=hi) } else { lo };
-    // internode weights; nodes span [first, stem_len - apex]
+    // Every internode (base -> node 1, node k -> node k+1) lies in `internode_range_m`
+    // (issue 5 "World": nodes every 4–8 cm) and the nodes span [0, stem_len - apex].
     let apex = 0.02f64.min(stem_len * 0.1);
-    let w: Vec<f64> = (0..n_nodes).map(|_| rng.gen_range(imin..imax)).collect();
-    let wsum: f64 = w.iter().sum();
-    let scale = (stem_len - apex) / wsum;
-    let mut z_nodes = Vec::with_capacity(n_nodes);
-    let mut z = 0.0;
-    for wi in &w {
-        z += wi * scale;
-        z_nodes.push(z);
-    }
+    let z_nodes = node_heights(rng, stem_len - apex, cfg.internode_range_m, cfg.nodes_range);
+    let n_nodes = z_nodes.len();
 
     let mut nodes = Vec::with_capacity(n_nodes);
     let mut leaves = Vec::with_capacity(n_nodes);
@@ -237,7 +304,9 @@ fn grow_once<R: Rng>(cfg: &PlantConfig, rng: &mut R, stem_len: f64) -> PlantMode
             _ => 1.0,
         };
         let rise = u(rng, cfg.petiole_rise_range_deg).to_radians();
-        let plen = u(rng, cfg.petiole_length_range_m) * (0.5 + 0.5 * young);
+        // young top petioles are drawn from the short end of the range, never below it
+        let pl = cfg.petiole_length_range_m;
+        let plen = pl[0] + (u(rng, pl) - pl[0]) * (0.5 + 0.5 * young);
         let prad = u(rng, cfg.petiole_radius_range_m);
         let hdir = Vector3::new(az.cos(), az.sin(), 0.0);
         let node_c = sway.at(zn);
@@ -429,6 +498,104 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    /// Every internode, base -> first node included, is 4–8 cm (issue 5 "World"). The node z
+    /// values are measured on the axis, so stem sway does not enter.
+    fn assert_internodes_in_range(t: &PlantTruth, seed: u64) {
+        let mut prev = 0.0;
+        for (k, n) in t.nodes.iter().enumerate() {
+            let dz = n.position_p.z - prev;
+            assert!(
+                (0.04 - 1e-9..=0.08 + 1e-9).contains(&dz),
+                "seed {seed}: internode {k} = {dz:.4} m (stem {:.3} m, {} nodes)",
+                t.stem_top_m,
+                t.node_count
+            );
+            prev = n.position_p.z;
+        }
+        // the last node sits just below the apex (2 cm, or 10 % of a very short stem)
+        assert!(prev < t.stem_top_m && prev > t.stem_top_m - 0.02 - 1e-9);
+    }
+
+    #[test]
+    fn every_internode_is_4_to_8_cm_over_many_seeds() {
+        let cfg = PlantConfig::default();
+        let (mut min_dz, mut max_dz) = (f64::INFINITY, 0.0f64);
+        let (mut min_n, mut max_n) = (usize::MAX, 0);
+        for seed in 0..400 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1000 + seed);
+            let t = grow_plant(&cfg, &mut rng, 1.56).truth;
+            assert_internodes_in_range(&t, seed);
+            // the default heights (0.35–1.56 m) always admit 8–25 nodes of 4–8 cm
+            assert!(
+                (8..=25).contains(&t.node_count),
+                "seed {seed}: {} nodes",
+                t.node_count
+            );
+            assert_eq!(t.leaf_count, t.node_count);
+            let mut prev = 0.0;
+            for n in &t.nodes {
+                min_dz = min_dz.min(n.position_p.z - prev);
+                max_dz = max_dz.max(n.position_p.z - prev);
+                prev = n.position_p.z;
+            }
+            min_n = min_n.min(t.node_count);
+            max_n = max_n.max(t.node_count);
+        }
+        // the draws use the range, not a narrow band of it
+        assert!(min_dz < 0.045 && max_dz > 0.075, "{min_dz} {max_dz}");
+        assert!(min_n <= 9 && max_n >= 23, "{min_n} {max_n}");
+    }
+
+    #[test]
+    fn node_count_follows_the_height() {
+        // fixed heights across the whole 0.3–1.56 m span of issue 5
+        for i in 0..=63 {
+            let h = 0.30 + 0.02 * i as f64;
+            let cfg = PlantConfig {
+                fixed_height_m: Some(h),
+                ..PlantConfig::default()
+            };
+            for seed in 0..8 {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+                let t = grow_plant(&cfg, &mut rng, 1.56).truth;
+                assert_internodes_in_range(&t, seed);
+                let span = t.stem_top_m - 0.02f64.min(t.stem_top_m * 0.1);
+                if span >= 8.0 * 0.04 {
+                    assert!((8..=25).contains(&t.node_count), "h {h}: {}", t.node_count);
+                } else {
+                    // 8 nodes of >= 4 cm do not fit: as many as the internode range allows
+                    assert_eq!(t.node_count, (span / 0.04 + 1e-9).floor() as usize, "h {h}");
+                }
+                assert!(t.node_count as f64 * 0.08 >= span - 1e-9, "h {h}");
+            }
+        }
+    }
+
+    #[test]
+    fn node_heights_split_the_span_exactly() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for i in 0..2000 {
+            let span = 0.32 + 1.68 * (i as f64 / 1999.0);
+            let z = node_heights(&mut rng, span, [0.04, 0.08], [8, 25]);
+            assert!((8..=25).contains(&z.len()), "span {span}: {}", z.len());
+            assert!((z.last().unwrap() - span).abs() < 1e-9);
+            let mut prev = 0.0;
+            for &zi in &z {
+                assert!(
+                    (0.04 - 1e-12..=0.08 + 1e-12).contains(&(zi - prev)),
+                    "{span}"
+                );
+                prev = zi;
+            }
+        }
+        // too short for 8 nodes: fewer nodes, internodes still in range
+        let z = node_heights(&mut rng, 0.25, [0.04, 0.08], [8, 25]);
+        assert_eq!(z.len(), 6);
+        // too tall for 25 nodes of <= 8 cm: more nodes, internodes still in range
+        let z = node_heights(&mut rng, 2.5, [0.04, 0.08], [8, 25]);
+        assert_eq!(z.len(), 32);
+    }
+
     #[test]
     fn plants_respect_the_configured_ranges() {
         let cfg = PlantConfig::default();
@@ -443,12 +610,14 @@ mod tests {
             );
             assert!((8..=25).contains(&t.node_count));
             assert_eq!(t.leaf_count, t.node_count);
-            for (a, b) in t.nodes.iter().zip(t.nodes.iter().skip(1)) {
-                let dz = b.position_p.z - a.position_p.z;
-                assert!(dz > 0.02 && dz < 0.09, "internode {dz}");
-            }
+            assert_internodes_in_range(t, seed);
             for n in &t.nodes {
-                assert!(n.petiole_length_m >= 0.03 && n.petiole_length_m <= 0.15);
+                assert!(
+                    n.petiole_length_m >= 0.06 - 1e-12 && n.petiole_length_m <= 0.15,
+                    "petiole {}",
+                    n.petiole_length_m
+                );
+                assert!((20f64.to_radians()..=60f64.to_radians()).contains(&n.rise_rad));
                 assert!((0.002..=0.003).contains(&n.petiole_radius_m));
             }
             for l in &t.leaves {

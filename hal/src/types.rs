@@ -20,6 +20,11 @@ pub struct ArmState {
     pub error: bool,
     /// The TMflow project is running (discrete input 7202).
     pub project_running: bool,
+    /// The newest status sample held a value no sane controller reports (a joint beyond its
+    /// limit, a NaN / infinite joint or pose, a pose beyond reach; issue 4 "Bad input and
+    /// faults"). A non-finite sample never replaces `q_rad` / `stamp`: they stay at the last
+    /// finite sample, so its age grows.
+    pub out_of_range: bool,
     /// Highest completed motion tag (`QueueTag`); 0 = none yet.
     pub completed_tag: u32,
     /// Highest motion tag the controller rejected for good (Listen Node `ERROR`, or `CPERR`

@@ -308,7 +308,7 @@ fn modbus_status_poll_stamps_flags_and_rate() {
         (p - nalgebra::Vector3::new(0.5175, -0.1223, 0.46105)).norm() < 1e-5,
         "{p:?}"
     );
-    assert!(s.project_running && !s.error);
+    assert!(s.project_running && !s.error && !s.out_of_range);
     // Rate: 50 Hz for ~500 ms.
     let n0 = drv.stats().modbus_samples;
     std::thread::sleep(Duration::from_millis(500));
@@ -320,16 +320,24 @@ fn modbus_status_poll_stamps_flags_and_rate() {
     assert!(mb.lock().unwrap().units_seen.iter().all(|u| *u == 3));
 
     // Joint 3 beyond +-155 deg is flagged (and still reported); NaN is flagged, never published.
+    // Both reach the control process through `Arm::state().out_of_range`.
     mb.lock().unwrap().block.joints_deg[2] = 170.0;
     assert!(wait_for(|| drv
         .status()
         .is_some_and(|s| s.flags.joints_bad == 0b100)));
+    assert!(wait_for(|| drv.state().unwrap().out_of_range));
     mb.lock().unwrap().block.joints_deg[2] = f32::NAN;
     assert!(wait_for(|| drv
         .status()
         .is_some_and(|s| s.block.joints_deg[2].is_nan())));
-    let q = drv.state().unwrap().q_rad;
-    assert!(q.iter().all(|v| v.is_finite()));
+    let st = drv.state().unwrap();
+    assert!(st.out_of_range);
+    assert!(st.q_rad.iter().all(|v| v.is_finite()));
+    // the NaN sample did not refresh the state: its stamp stays at the last finite sample
+    std::thread::sleep(Duration::from_millis(60));
+    assert_eq!(drv.state().unwrap().stamp, st.stamp);
+    mb.lock().unwrap().block.joints_deg[2] = 90.0;
+    assert!(wait_for(|| !drv.state().unwrap().out_of_range));
     assert!(drv.stats().range_flagged >= 2);
     assert_eq!(drv.stats().modbus_connects, 1);
 }

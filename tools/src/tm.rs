@@ -75,8 +75,13 @@ fn print_status(s: &TmStatus, clock: &dyn Clock) {
     let t = s.arm.t_b_f.translation.vector * 1e3;
     println!("fk flange mm x {:>9.2} y {:>9.2} z {:>9.2}", t.x, t.y, t.z);
     println!(
-        "error={} project_running={} moving={} range_flags: joints_bad={:#08b} pose_bad={}",
-        s.arm.error, s.arm.project_running, s.arm.moving, s.flags.joints_bad, s.flags.pose_bad
+        "error={} project_running={} moving={} range_flags: joints_bad={:#08b} pose_bad={} io_alive={}",
+        s.arm.error,
+        s.arm.project_running,
+        s.arm.moving,
+        s.flags.joints_bad,
+        s.flags.pose_bad,
+        s.io_alive
     );
 }
 

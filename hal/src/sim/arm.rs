@@ -142,6 +142,7 @@ impl Arm for SimArm {
             moving: self.active.is_some() && !self.paused,
             error: self.error,
             project_running: true,
+            out_of_range: false,
             completed_tag: self.completed_tag,
             failed_tag: 0,
         })

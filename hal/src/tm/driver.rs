@@ -43,6 +43,16 @@
 //! The control thread only reads a lock-free latest-value cell and pushes into a bounded
 //! `ArrayQueue`; a lost connection never blocks it (commands are refused with
 //! `DeviceError::NotConnected` while the Listen Node is down).
+//!
+//! # Bad values and a dead I/O thread (issue 4 "Bad input and faults")
+//!
+//! Every sample is checked ([`StatusBlock::check`]): a joint beyond its DH limit, a NaN /
+//! infinite joint or pose, a pose beyond reach set [`TmStatus::flags`],
+//! `ArmState::out_of_range` and count `range_flagged`; a non-finite sample never replaces the
+//! published joints or stamp. If either I/O task panics, the whole I/O thread ends (counted in
+//! `io_task_failures`); a guard owned by the thread clears [`Tm5Driver::io_alive`] however it
+//! ends, after which commands are refused (`NotConnected("tm5 I/O thread ended")`) and the
+//! state's stamp stops advancing (the control process's arm-state age watchdog trips).
 
 use super::config::{Tm5Config, Tm5ConfigError, Tm5Resolved};
 use super::listen_node::{
@@ -129,8 +139,11 @@ counters! {
     ln_tags_lost,
     /// Unexpected headers or reply ids.
     ln_unexpected,
-    /// Commands refused because the Listen Node was down or the mailbox full.
+    /// Commands refused because the Listen Node was down, the mailbox full or the I/O thread
+    /// ended.
     commands_refused,
+    /// I/O tasks that ended abnormally (panicked); the I/O thread ends with them.
+    io_task_failures,
 }
 
 /// Everything the driver knows, as one copyable snapshot.
@@ -158,6 +171,8 @@ pub struct TmStatus {
     /// Highest tag sent.
     pub last_sent_tag: u32,
     pub published: Duration,
+    /// The I/O thread is running (set by [`Tm5Driver::status`] at the read).
+    pub io_alive: bool,
 }
 
 impl Default for TmStatus {
@@ -170,6 +185,7 @@ impl Default for TmStatus {
                 moving: false,
                 error: false,
                 project_running: false,
+                out_of_range: false,
                 completed_tag: 0,
                 failed_tag: 0,
             },
@@ -185,6 +201,7 @@ impl Default for TmStatus {
             pending_tags: 0,
             last_sent_tag: 0,
             published: Duration::ZERO,
+            io_alive: true,
         }
     }
 }
@@ -228,10 +245,25 @@ pub struct Tm5Driver {
     status: LatestReader<TmStatus>,
     counters: Arc<TmCounters>,
     listen_up: Arc<AtomicBool>,
+    /// Cleared when the I/O thread ends (see [`Tm5Driver::io_alive`]).
+    io_alive: Arc<AtomicBool>,
     shutdown: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     kin: Tm5Kinematics,
     motion_enabled: bool,
+}
+
+/// Owned by the I/O thread; its drop (normal end or unwinding panic) marks the driver dead.
+struct IoAliveGuard {
+    alive: Arc<AtomicBool>,
+    listen_up: Arc<AtomicBool>,
+}
+
+impl Drop for IoAliveGuard {
+    fn drop(&mut self) {
+        self.listen_up.store(false, Ordering::Release);
+        self.alive.store(false, Ordering::Release);
+    }
 }
 
 impl Tm5Driver {
@@ -256,9 +288,16 @@ impl Tm5Driver {
             shutdown: shutdown.clone(),
             st: RefCell::new(TmStatus::default()),
         };
+        let io_alive = Arc::new(AtomicBool::new(true));
+        let guard = IoAliveGuard {
+            alive: io_alive.clone(),
+            listen_up: listen_up.clone(),
+        };
         let thread = std::thread::Builder::new()
             .name("tm5-io".into())
             .spawn(move || {
+                // Clears `io_alive` (and `listen_up`) however this thread ends: return or panic.
+                let _guard = guard;
                 let rt = match tokio::runtime::Builder::new_current_thread()
                     .enable_all()
                     .build()
@@ -270,12 +309,26 @@ impl Tm5Driver {
                     }
                 };
                 let io = Rc::new(io);
+                let c = io.c.clone();
                 let local = tokio::task::LocalSet::new();
                 local.block_on(&rt, async move {
-                    let a = tokio::task::spawn_local(modbus_task(io.clone()));
-                    let b = tokio::task::spawn_local(listen_task(io.clone()));
-                    let _ = a.await;
-                    let _ = b.await;
+                    let mut a = tokio::task::spawn_local(modbus_task(io.clone()));
+                    let mut b = tokio::task::spawn_local(listen_task(io.clone()));
+                    let (mut a_done, mut b_done) = (false, false);
+                    // A task that panics ends the whole I/O thread (the other task is aborted
+                    // when the LocalSet drops), so a dead poller is never mistaken for a live
+                    // driver: `io_alive()` turns false and commands are refused.
+                    while !(a_done && b_done) {
+                        let (name, r) = tokio::select! {
+                            r = &mut a, if !a_done => { a_done = true; ("modbus", r) }
+                            r = &mut b, if !b_done => { b_done = true; ("listen node", r) }
+                        };
+                        if let Err(e) = r {
+                            inc(&c.io_task_failures);
+                            tracing::error!("tm5: {name} task ended abnormally: {e}");
+                            return;
+                        }
+                    }
                 });
             })?;
         Ok(Tm5Driver {
@@ -283,6 +336,7 @@ impl Tm5Driver {
             status: r,
             counters,
             listen_up,
+            io_alive,
             shutdown,
             thread: Some(thread),
             kin,
@@ -290,9 +344,21 @@ impl Tm5Driver {
         })
     }
 
-    /// Latest full status (`None` until the I/O thread published once).
+    /// Latest full status (`None` until the I/O thread published once). `io_alive` is filled
+    /// in at the read: after the I/O thread ended, the rest is the last thing it published.
     pub fn status(&self) -> Option<TmStatus> {
-        self.status.get()
+        let alive = self.io_alive();
+        self.status.get().map(|mut s| {
+            s.io_alive = alive;
+            s
+        })
+    }
+    /// The I/O thread is running (false once it returned or panicked, or after `shutdown`).
+    /// Lock-free: one atomic load. After its end [`Arm::state`] keeps returning the last sample,
+    /// whose stamp no longer advances (the control process's arm-state age watchdog trips), and
+    /// [`Arm::command`] is refused with `NotConnected`.
+    pub fn io_alive(&self) -> bool {
+        self.io_alive.load(Ordering::Acquire)
     }
     pub fn stats(&self) -> DriverStats {
         self.counters.snapshot()
@@ -343,6 +409,12 @@ impl Arm for Tm5Driver {
             if !(speed_frac.is_finite() && *speed_frac > 0.0 && *speed_frac <= 1.0) {
                 return Err(DeviceError::Fault("speed_frac must be in (0, 1]"));
             }
+        }
+        if !self.io_alive() {
+            self.counters
+                .commands_refused
+                .fetch_add(1, Ordering::Relaxed);
+            return Err(DeviceError::NotConnected("tm5 I/O thread ended"));
         }
         if !self.motion_enabled {
             return Err(DeviceError::NotConnected("listen node disabled in config"));
@@ -511,6 +583,7 @@ async fn modbus_task(io: Rc<Io>) {
                 s.block = block;
                 s.flags = flags;
                 s.modbus_connected = true;
+                s.arm.out_of_range = flags.any();
                 if finite {
                     // A NaN joint never reaches the control process as a state.
                     s.arm.stamp = stamp;

@@ -10,6 +10,11 @@
 //! - decodes 0x211 / 0x221 / 0x311 feedback, tracks per-frame ages, rolling-count gaps, e-stop and
 //!   error bits, and rejects + counts malformed frames by kind,
 //! - publishes a [`UgvLinkStatus`] snapshot through a lock-free latest-value cell.
+//!
+//! If the I/O thread ends for any reason (a panic included), a guard it owns clears
+//! [`UgvLink::io_alive`]; commands are then refused with `NotConnected("ugv link thread
+//! ended")`, the feedback stamp stops advancing, and the vehicle stops by itself 500 ms after
+//! the last 0x111.
 
 use super::agilex::{self, AgxMessage, Motion, Odometry, SystemState, VehicleStateCode};
 use super::latest::{latest, LatestReader, LatestWriter};
@@ -220,8 +225,9 @@ impl UgvLink {
         let thread = std::thread::Builder::new()
             .name("ugv-link".into())
             .spawn(move || {
+                // Clears `alive` however the thread ends, an unwinding panic included.
+                let _guard = AliveGuard(al);
                 io.run(&sd);
-                al.store(false, Ordering::Release);
             })?;
         Ok(UgvLink {
             mailbox,
@@ -247,12 +253,27 @@ impl UgvLink {
     pub fn describe(&self) -> &str {
         &self.describe
     }
+    /// The I/O thread is running (false once it returned or panicked, or after `shutdown`).
+    /// After its end commands are refused with `NotConnected` and feedback stops ageing
+    /// forward (its stamp stays at the last frame, so the feedback-age watchdog trips).
+    pub fn io_alive(&self) -> bool {
+        self.alive.load(Ordering::Acquire)
+    }
     /// Stops motion, ends the I/O thread and waits for it.
     pub fn shutdown(&mut self) {
         self.shutdown.store(true, Ordering::Release);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+/// Owned by the I/O thread; its drop marks the link dead (see [`UgvLink::io_alive`]).
+struct AliveGuard(Arc<AtomicBool>);
+
+impl Drop for AliveGuard {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::Release);
     }
 }
 

@@ -41,6 +41,9 @@ pub struct WorldConfig {
     pub board_size_m: f64,
     /// Board centre in `{P}` (x, y), m; the board lies on the foam top, face up.
     pub board_offset_p_m: [f64; 2],
+    /// Put each board on the side of its stem (x = +-`board_offset_p_m[0]`) that its plant's
+    /// organs hide less from the aisle (see [`crate::sim::world::board_offset_p`]).
+    pub board_clear_side: bool,
     /// Plants are trimmed so that no organ exceeds this height above the foam, m (1.56 m).
     pub plant_cap_m: f64,
 }
@@ -58,6 +61,7 @@ impl Default for WorldConfig {
             aisle_width_m: 1.5,
             board_size_m: 0.10,
             board_offset_p_m: [0.10, -0.02],
+            board_clear_side: true,
             plant_cap_m: 1.56,
         }
     }

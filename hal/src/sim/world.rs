@@ -84,6 +84,41 @@ pub mod colors {
     pub const BOARD_BLACK: [u8; 3] = [22, 22, 22];
 }
 
+/// Board centre `(x, y)` in `{P}`. With `board_clear_side` the board goes, as a grower would put
+/// it, on the side of the stem along the row (`x = +-board_offset_p_m[0]`, same `y`) that the
+/// plant's own organs hide less from the robot side: the count of clear lines of sight from the
+/// board centre to 25 eye points 0.8 m away on the −y hemisphere (elevation 20–80°, azimuth
+/// ±60°), ties to the configured side. Low leaves of the 4–8 cm internode plants (issue 5) can
+/// otherwise lie over the board from every aisle view. The registry (`T_M_P`) follows it.
+pub fn board_offset_p(cfg: &WorldConfig, prims: &[OrganPrim]) -> [f64; 2] {
+    let [x0, y0] = cfg.board_offset_p_m;
+    if !cfg.board_clear_side || x0 == 0.0 {
+        return [x0, y0];
+    }
+    let clear = |x: f64| -> usize {
+        let c = Vector3::new(x, y0, 0.004);
+        let mut n = 0;
+        for el in [20.0f64, 35.0, 50.0, 65.0, 80.0] {
+            for az in [-60.0f64, -30.0, 0.0, 30.0, 60.0] {
+                let (e, a) = (el.to_radians(), az.to_radians());
+                let d = Vector3::new(a.sin() * e.cos(), -a.cos() * e.cos(), e.sin()) * 0.8;
+                let (o, dv) = (v3(&c), v3(&d));
+                n += usize::from(
+                    !prims
+                        .iter()
+                        .any(|p| p.shape.hit(&o, &dv, 1e-4, 1.0).is_some()),
+                );
+            }
+        }
+        n
+    };
+    if clear(-x0) > clear(x0) {
+        [-x0, y0]
+    } else {
+        [x0, y0]
+    }
+}
+
 fn v3(p: &Vector3<f64>) -> V3 {
     V3::new(p.x as f32, p.y as f32, p.z as f32)
 }
@@ -239,8 +274,8 @@ impl SimWorld {
                 // the ArUco board lying on the foam, face up, axis-aligned with {P}
                 let id = pi as u32 + 1;
                 let thick = 0.0015;
-                let t_p_m =
-                    Isometry3::translation(cfg.board_offset_p_m[0], cfg.board_offset_p_m[1], thick);
+                let [bx_p, by_p] = board_offset_p(cfg, &model.prims);
+                let t_p_m = Isometry3::translation(bx_p, by_p, thick);
                 let t_g_m = t_g_p * t_p_m;
                 let h = (cfg.board_size_m * 0.5) as f32;
                 let board = Shape::Box {

@@ -79,11 +79,15 @@ fn rendered_points_lie_on_the_true_surfaces_within_the_noise() {
     }
     assert!(n_org > 500, "too few plant points: {n_org}");
     let frac = within as f64 / n_org as f64;
+    let std = (z2 / nz as f64).sqrt();
+    eprintln!(
+        "surface: {within}/{n_org} plant points within 4 sigma_z of their organ ({:.2} %), axial noise std / model = {std:.3} over {nz} points",
+        100.0 * frac
+    );
     assert!(
         frac > 0.995,
         "only {frac} of plant points within 4 sigma of their organ"
     );
-    let std = (z2 / nz as f64).sqrt();
     assert!((std - 1.0).abs() < 0.1, "normalised axial noise std {std}");
     assert_eq!(f.cols.len(), f.pts.len());
 }

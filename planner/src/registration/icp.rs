@@ -18,17 +18,17 @@
 //!   bounds its K-th neighbour. A small rounding margin makes the tests conservative, so the
 //!   correspondences are those of a full search every iteration.
 //! * work is split into fixed chunks of [`CHUNK`] source points, claimed dynamically by the
-//!   workers; chunk partial sums are added in chunk order, so the result is bit-identical for
-//!   any thread count.
+//!   workers of a pool that lives for the whole call (`spatial::pool`: a preempted helper's
+//!   chunk is re-run by the caller instead of waited for); chunk partial sums are added in chunk
+//!   order, so the result is bit-identical for any thread count.
 //!
 //! Work quanta: one per source point per correspondence pass (the final evaluation included).
 
 use crate::outcome::{Budget, FailReason, Outcome, Status};
 use crate::rigid::kabsch_from_moments;
 use crate::spatial::nn::{NnTree, NONE};
+use crate::spatial::pool::{with_pool, Abandon};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// Source points per work chunk (fixed: determinism does not depend on the thread count).
 pub const CHUNK: usize = 4096;
@@ -203,7 +203,8 @@ fn pass_chunk(
     r: &Matrix3<f64>,
     t: &Vector3<f64>,
     max_corr: f64,
-) -> Moments {
+    abandon: &Abandon,
+) -> Option<Moments> {
     let mut m = Moments::zero();
     let max_corr_f = max_corr as f32;
     // Search radius: twice the correspondence distance, so that a point with no target point
@@ -216,7 +217,10 @@ fn pass_chunk(
     // Slots found by the previous search in this chunk: K distinct points near the next query
     // (the source is in spatial order), so their farthest distance bounds its K-th neighbour.
     let mut prev = [NONE; CACHED_NN];
-    for (s, e) in src.iter().zip(cache.iter_mut()) {
+    for (j, (s, e)) in src.iter().zip(cache.iter_mut()).enumerate() {
+        if j % 256 == 0 && abandon.now() {
+            return None; // another worker committed this chunk (see `spatial::pool`)
+        }
         let q = r * Vector3::new(s[0] as f64, s[1] as f64, s[2] as f64) + t;
         let qf = [q.x as f32, q.y as f32, q.z as f32];
         let mut nn = NONE;
@@ -285,7 +289,7 @@ fn pass_chunk(
             m.d2 += d2;
         }
     }
-    m
+    Some(m)
 }
 
 fn threads_for(requested: usize) -> usize {
@@ -294,67 +298,6 @@ fn threads_for(requested: usize) -> usize {
     } else {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     }
-}
-
-/// One chunk's work: its source points, cache entries and output.
-struct Job<'a> {
-    src: &'a [[f32; 3]],
-    cache: &'a mut [Cached],
-    out: Moments,
-}
-
-/// One pass over all source points. Workers claim chunks dynamically (good under load); the
-/// chunk partial sums are reduced in chunk order, so the result does not depend on the thread
-/// count or on which worker ran which chunk.
-fn pass(
-    src: &[[f32; 3]],
-    cache: &mut [Cached],
-    target: &IcpTarget,
-    tf: &Isometry3<f64>,
-    max_corr: f64,
-    threads: usize,
-) -> Moments {
-    let r = *tf.rotation.to_rotation_matrix().matrix();
-    let t = tf.translation.vector;
-    let n_chunks = src.len().div_ceil(CHUNK);
-    let threads = threads.min(n_chunks).max(1);
-    let mut total = Moments::zero();
-    if threads == 1 {
-        for (s, c) in src.chunks(CHUNK).zip(cache.chunks_mut(CHUNK)) {
-            total.add(&pass_chunk(s, c, target, &r, &t, max_corr));
-        }
-        return total;
-    }
-    let jobs: Vec<Mutex<Job<'_>>> = src
-        .chunks(CHUNK)
-        .zip(cache.chunks_mut(CHUNK))
-        .map(|(src, cache)| {
-            Mutex::new(Job {
-                src,
-                cache,
-                out: Moments::zero(),
-            })
-        })
-        .collect();
-    let next = AtomicUsize::new(0);
-    let work = || loop {
-        let k = next.fetch_add(1, Ordering::Relaxed);
-        let Some(job) = jobs.get(k) else {
-            break;
-        };
-        let mut j = job.lock().unwrap_or_else(|e| e.into_inner());
-        j.out = pass_chunk(j.src, j.cache, target, &r, &t, max_corr);
-    };
-    std::thread::scope(|scope| {
-        for _ in 1..threads {
-            scope.spawn(work);
-        }
-        work();
-    });
-    for job in jobs {
-        total.add(&job.into_inner().unwrap_or_else(|e| e.into_inner()).out);
-    }
-    total
 }
 
 /// The finite source points in a locality-preserving (Morton / Z-curve) order, so that
@@ -446,46 +389,65 @@ pub fn icp(
     let threads = threads_for(params.threads);
     let src = spatial_order(source);
     let mut cache = vec![EMPTY; src.len()];
-    let mut prev_rmse: Option<f64> = None;
-    let mut t = *init;
-    loop {
-        if !meter.charge(n_src as u64) {
-            return Outcome {
-                result: res,
-                status: Status::BudgetExhausted,
-                quanta_used: meter.used(),
-            };
-        }
-        let m = pass(&src, &mut cache, target, &t, params.max_corr_m, threads);
-        res.searches += m.searches;
-        res.transform = t;
-        res.rmse_m = m.rmse();
-        res.correspondences = m.n as usize;
-        res.fitness = m.n as f64 / n_src as f64;
-        if m.n < 3 {
-            return fail(
-                res,
-                FailReason::TooFewPoints {
-                    needed: 3,
-                    got: m.n as usize,
-                },
-                meter.used(),
-            );
-        }
-        let rmse = m.rmse();
-        let converged = prev_rmse.is_some_and(|p| (p - rmse).abs() < params.eps_rmse_m);
-        if converged || res.iterations >= params.max_iters {
-            return Outcome::done(res, meter.used());
-        }
-        prev_rmse = Some(rmse);
-        let Some(d) = solve(&m, &target.centre) else {
-            return fail(
-                res,
-                FailReason::Degenerate("correspondences are collinear".into()),
-                meter.used(),
-            );
+    let max_corr = params.max_corr_m;
+    // One chunk of one correspondence pass at transform (r, t): a pure function of the chunk's
+    // cache at the start of the pass, as `with_pool` requires.
+    let chunk_pass =
+        |rt: &(Matrix3<f64>, Vector3<f64>), k: usize, cache: &mut [Cached], abandon: &Abandon| {
+            let s = &src[k * CHUNK..k * CHUNK + cache.len()];
+            pass_chunk(s, cache, target, &rt.0, &rt.1, max_corr, abandon)
         };
-        t = d * t;
-        res.iterations += 1;
-    }
+    with_pool(&mut cache, CHUNK, threads, chunk_pass, |run| {
+        // One pass over all source points; chunk partial sums in chunk order.
+        let mut pass = |tf: &Isometry3<f64>| {
+            let r = *tf.rotation.to_rotation_matrix().matrix();
+            let mut total = Moments::zero();
+            for m in run((r, tf.translation.vector)) {
+                total.add(&m);
+            }
+            total
+        };
+        let mut prev_rmse: Option<f64> = None;
+        let mut t = *init;
+        loop {
+            if !meter.charge(n_src as u64) {
+                return Outcome {
+                    result: res,
+                    status: Status::BudgetExhausted,
+                    quanta_used: meter.used(),
+                };
+            }
+            let m = pass(&t);
+            res.searches += m.searches;
+            res.transform = t;
+            res.rmse_m = m.rmse();
+            res.correspondences = m.n as usize;
+            res.fitness = m.n as f64 / n_src as f64;
+            if m.n < 3 {
+                return fail(
+                    res,
+                    FailReason::TooFewPoints {
+                        needed: 3,
+                        got: m.n as usize,
+                    },
+                    meter.used(),
+                );
+            }
+            let rmse = m.rmse();
+            let converged = prev_rmse.is_some_and(|p| (p - rmse).abs() < params.eps_rmse_m);
+            if converged || res.iterations >= params.max_iters {
+                return Outcome::done(res, meter.used());
+            }
+            prev_rmse = Some(rmse);
+            let Some(d) = solve(&m, &target.centre) else {
+                return fail(
+                    res,
+                    FailReason::Degenerate("correspondences are collinear".into()),
+                    meter.used(),
+                );
+            };
+            t = d * t;
+            res.iterations += 1;
+        }
+    })
 }

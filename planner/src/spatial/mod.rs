@@ -5,6 +5,7 @@ pub mod grid;
 pub mod kd;
 pub mod kd_reference;
 pub mod nn;
+pub(crate) mod pool;
 pub mod voxel;
 
 pub use ece::{euclidean_clusters, euclidean_clusters_budgeted, within_tolerance, EceParams};

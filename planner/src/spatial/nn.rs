@@ -23,8 +23,8 @@
 //!   with `f32` squared gaps to all its bounding planes *above* `u`; every point outside that
 //!   cell is then farther than `u` (rounding is monotonic), so the answer, ties included, is
 //!   in its subtree; a leaf whose tight point box is farther than the current best is not
-//!   scanned. Chunks of the sorted queries are claimed by `threads` workers; answers
-//!   are exact, so they do not depend on the thread count. Trees for batch queries are best
+//!   scanned. Chunks of the sorted queries are claimed by `threads` workers (`super::pool`,
+//!   shared with ICP); answers are exact, so they do not depend on the thread count. Trees for batch queries are best
 //!   built with [`BATCH_LEAF`] (larger leaves, fewer levels).
 //!
 //! **Exactness and ties.** Distances are the `f32` squared distance `dx*dx + dy*dy + dz*dz`
@@ -36,9 +36,8 @@
 //! input index wins, whatever the tree shape, hints or thread count. Non-finite points are left
 //! out of the tree (their indices are never returned).
 
+use super::pool::{with_pool, Abandon};
 use nalgebra::Point3;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// Target points per leaf of [`NnTree::build`] (leaves hold between `LEAF / 2` and `LEAF`
 /// points): suits the k-NN searches of ICP.
@@ -426,34 +425,11 @@ impl NnTree {
             threads
         };
         let mut sorted = vec![None; queries.len()];
-        let n_chunks = queries.len().div_ceil(BATCH_CHUNK);
-        let threads = threads.min(n_chunks).max(1);
-        if threads == 1 {
-            self.batch_run(&sorted_q, &mut sorted);
-        } else {
-            type Job<'a> = (&'a [[f32; 3]], &'a mut [Option<(u32, f32)>]);
-            let jobs: Vec<Mutex<Job<'_>>> = sorted_q
-                .chunks(BATCH_CHUNK)
-                .zip(sorted.chunks_mut(BATCH_CHUNK))
-                .map(Mutex::new)
-                .collect();
-            let next = AtomicUsize::new(0);
-            let work = || loop {
-                let k = next.fetch_add(1, Ordering::Relaxed);
-                let Some(job) = jobs.get(k) else {
-                    break;
-                };
-                let mut j = job.lock().unwrap_or_else(|e| e.into_inner());
-                let (qs, res) = &mut *j;
-                self.batch_run(qs, res);
-            };
-            std::thread::scope(|s| {
-                for _ in 1..threads {
-                    s.spawn(work);
-                }
-                work();
-            });
-        }
+        let chunk_run = |_: &(), k: usize, res: &mut [Option<(u32, f32)>], ab: &Abandon| {
+            let qs = &sorted_q[k * BATCH_CHUNK..k * BATCH_CHUNK + res.len()];
+            self.batch_run(qs, res, ab).then_some(())
+        };
+        with_pool(&mut sorted, BATCH_CHUNK, threads, chunk_run, |run| run(()));
         for (&i, r) in order.iter().zip(&sorted) {
             out[i as usize] = *r;
         }
@@ -461,11 +437,16 @@ impl NnTree {
 
     /// Answers the queries `qs` (in Morton order) into `res`, each search warm-started from
     /// the previous answer's leaf (see [`Self::nearest_batch`]).
-    fn batch_run(&self, qs: &[[f32; 3]], res: &mut [Option<(u32, f32)>]) {
+    /// Returns false if abandoned (another worker answered this chunk, see `super::pool`).
+    fn batch_run(&self, qs: &[[f32; 3]], res: &mut [Option<(u32, f32)>], ab: &Abandon) -> bool {
         let first_leaf = 1usize << self.depth;
         let block = 3 * self.cap;
         let mut hint_leaf = None;
-        for (q, r) in qs.iter().zip(res.iter_mut()) {
+        let mut stack = [Entry::default(); 32];
+        for (j, (q, r)) in qs.iter().zip(res.iter_mut()).enumerate() {
+            if j % 256 == 0 && ab.now() {
+                return false;
+            }
             let mut best = (
                 Cand {
                     d2: f32::INFINITY,
@@ -476,26 +457,9 @@ impl NnTree {
             let mut start = 1;
             if let Some(k) = hint_leaf {
                 self.scan_leaf(k, q, &mut best);
-                // Deepest ancestor of leaf k whose cell contains q with every outside point
-                // farther than the bound: the answer lies in its subtree.
-                let u = best.0.d2;
-                let mut node = (first_leaf + k) >> 1;
-                while node > 1 {
-                    let c = &self.cells[node];
-                    let ok = |a: usize| {
-                        let dl = q[a] - c[a];
-                        let dh = c[a + 3] - q[a];
-                        (dl > 0.0) & (dh > 0.0) & (dl * dl > u) & (dh * dh > u)
-                    };
-                    let inside = ok(0) & ok(1) & ok(2);
-                    if inside {
-                        break;
-                    }
-                    node >>= 1;
-                }
-                start = node.max(1);
+                start = self.start_node(first_leaf + k, q, best.0.d2);
             }
-            let (c, id) = self.nearest_from::<true>(q, best, start, hint_leaf);
+            let (c, id) = self.nearest_from::<true>(q, best, start, hint_leaf, &mut stack);
             if c.slot == NONE {
                 *r = None;
             } else {
@@ -503,6 +467,30 @@ impl NnTree {
                 hint_leaf = Some(c.slot as usize / block);
             }
         }
+        true
+    }
+
+    /// Deepest ancestor of breadth-first node `node` (a leaf: `2^depth + k`) whose cell
+    /// contains `q` with `f32` squared gaps to all its bounding planes above `u`: every point
+    /// outside that cell is farther than `u` (rounding is monotonic), so all points within `u`
+    /// (ties included) lie in its subtree. The root when there is none (e.g. `u` infinite).
+    #[inline]
+    fn start_node(&self, node: usize, q: &[f32; 3], u: f32) -> usize {
+        let mut node = node >> 1;
+        while node > 1 {
+            let c = &self.cells[node];
+            let ok = |a: usize| {
+                let dl = q[a] - c[a];
+                let dh = c[a + 3] - q[a];
+                (dl > 0.0) & (dh > 0.0) & (dl * dl > u) & (dh * dh > u)
+            };
+            let inside = ok(0) & ok(1) & ok(2);
+            if inside {
+                break;
+            }
+            node >>= 1;
+        }
+        node.max(1)
     }
 
     /// Query indices in Morton order of their cells (10 bits per axis over the tree's bounding
@@ -566,7 +554,7 @@ impl NnTree {
                 best = (Cand { d2, slot: hint }, self.id(hint));
             }
         }
-        let (c, _) = self.nearest_from::<false>(q, best, 1, None);
+        let (c, _) = self.nearest_from::<false>(q, best, 1, None, &mut [Entry::default(); 32]);
         (c.slot != NONE).then_some(c)
     }
 
@@ -612,9 +600,10 @@ impl NnTree {
         mut best: (Cand, u32),
         start: usize,
         done: Option<usize>,
+        stack: &mut [Entry; 32],
     ) -> (Cand, u32) {
         let q4 = [q[0], q[1], q[2], 0.0];
-        self.search(q, best.0.d2, start, |k, r2: &mut f32| {
+        self.search(q, best.0.d2, start, stack, |k, r2: &mut f32| {
             if Some(k) != done && (!BOXES || leaf_box_lb(&self.leaf_boxes[k], &q4) <= *r2) {
                 self.scan_leaf(k, q, &mut best);
                 *r2 = best.0.d2;
@@ -635,32 +624,38 @@ impl NnTree {
         };
         if self.len > 0 && K > 0 {
             let cap = self.cap;
-            self.search(q, bound2, 1, |k, r2: &mut f32| {
-                let base = k * 3 * cap;
-                let block = &self.coords[base..base + 3 * cap];
-                let (xs, rest) = block.split_at(cap);
-                let (ys, zs) = rest.split_at(cap);
-                let ids = &self.ids[k * cap..(k + 1) * cap];
-                for (c, ((x4, y4), z4)) in xs
-                    .chunks_exact(4)
-                    .zip(ys.chunks_exact(4))
-                    .zip(zs.chunks_exact(4))
-                    .enumerate()
-                {
-                    let d: [f32; 4] = std::array::from_fn(|l| d2_of(x4[l], y4[l], z4[l], q));
-                    let w = b.d2[K - 1];
-                    let any = (d[0] <= w) | (d[1] <= w) | (d[2] <= w) | (d[3] <= w);
-                    if any {
-                        for (l, &dl) in d.iter().enumerate() {
-                            if dl <= b.d2[K - 1] {
-                                let j = 4 * c + l;
-                                b.offer(dl, (base + j) as u32, ids[j]);
+            self.search(
+                q,
+                bound2,
+                1,
+                &mut [Entry::default(); 32],
+                |k, r2: &mut f32| {
+                    let base = k * 3 * cap;
+                    let block = &self.coords[base..base + 3 * cap];
+                    let (xs, rest) = block.split_at(cap);
+                    let (ys, zs) = rest.split_at(cap);
+                    let ids = &self.ids[k * cap..(k + 1) * cap];
+                    for (c, ((x4, y4), z4)) in xs
+                        .chunks_exact(4)
+                        .zip(ys.chunks_exact(4))
+                        .zip(zs.chunks_exact(4))
+                        .enumerate()
+                    {
+                        let d: [f32; 4] = std::array::from_fn(|l| d2_of(x4[l], y4[l], z4[l], q));
+                        let w = b.d2[K - 1];
+                        let any = (d[0] <= w) | (d[1] <= w) | (d[2] <= w) | (d[3] <= w);
+                        if any {
+                            for (l, &dl) in d.iter().enumerate() {
+                                if dl <= b.d2[K - 1] {
+                                    let j = 4 * c + l;
+                                    b.offer(dl, (base + j) as u32, ids[j]);
+                                }
                             }
                         }
                     }
-                }
-                *r2 = b.d2[K - 1];
-            });
+                    *r2 = b.d2[K - 1];
+                },
+            );
         }
         std::array::from_fn(|j| Cand {
             d2: b.d2[j],
@@ -677,11 +672,14 @@ impl NnTree {
         q: &[f32; 3],
         mut r2: f32,
         start: usize,
+        stack: &mut [Entry; 32],
         mut leaf: impl FnMut(usize, &mut f32),
     ) {
         let first_leaf = 1usize << self.depth;
-        // At most one pending sibling per level (depth <= 28 for u32 indices).
-        let mut stack = [Entry::default(); 32];
+        // Internal nodes only, so that `nodes[i]` for `i < first_leaf` needs no bounds check.
+        let nodes = &self.nodes[..first_leaf.min(self.nodes.len())];
+        // At most one pending sibling per level (depth <= 28 for u32 indices), so `sp < 32`
+        // and the `& 31` masks only spare the bounds checks.
         let mut sp = 0usize;
         let mut cur = Entry {
             node: start as u32,
@@ -692,26 +690,25 @@ impl NnTree {
             let mut i = cur.node as usize;
             let off = cur.off;
             while i < first_leaf {
-                let n = self.nodes[i];
+                let n = nodes[i];
                 let a = n.axis as usize;
                 let diff = q[a] - n.split;
                 let left = i << 1;
-                let (near, far) = if diff < 0.0 {
-                    (left, left | 1)
-                } else {
-                    (left | 1, left)
-                };
+                let go_right = usize::from(diff >= 0.0);
+                let near = left | go_right;
+                let far = near ^ 1;
                 let mut foff = off;
                 foff[a] = diff * diff;
                 let b = box_d2(&foff);
-                if b <= r2 {
-                    stack[sp] = Entry {
-                        node: far as u32,
-                        off: foff,
-                        bound: b,
-                    };
-                    sp = sp.wrapping_add(1);
-                }
+                // Branch-free push: the entry is written always and kept only if it may hold
+                // a point within the bound (the descent direction and this test are the
+                // unpredictable branches of a k-d search).
+                stack[sp & 31] = Entry {
+                    node: far as u32,
+                    off: foff,
+                    bound: b,
+                };
+                sp += usize::from(b <= r2);
                 i = near;
             }
             leaf(i.wrapping_sub(first_leaf), &mut r2);
@@ -719,8 +716,8 @@ impl NnTree {
                 if sp == 0 {
                     return;
                 }
-                sp = sp.wrapping_sub(1);
-                cur = stack[sp];
+                sp -= 1;
+                cur = stack[sp & 31];
                 if cur.bound <= r2 {
                     break;
                 }

@@ -440,3 +440,36 @@ fn partial_overlap_reuse_matches_plain_icp_for_any_thread_count() {
         "{rot_deg} deg {trans_m} m"
     );
 }
+
+#[test]
+fn duplicated_target_points_tie_and_change_nothing() {
+    // Every target point twice: each search and each reuse test meets exact ties (the
+    // remembered points come in equidistant pairs), settled by input index. The pairs'
+    // coordinates, hence the result, equal those of the plain target.
+    let (source, target, _) = setup(5_000, 0.001, 9);
+    let doubled: Vec<Point3<f32>> = target.points().iter().flat_map(|p| [*p, *p]).collect();
+    let run = |pts: &[Point3<f32>], threads| {
+        let p = IcpParams {
+            max_corr_m: 0.02,
+            max_iters: 12,
+            eps_rmse_m: 0.0,
+            threads,
+        };
+        icp(
+            source.points(),
+            &IcpTarget::new(pts),
+            &Isometry3::identity(),
+            &p,
+            Budget::UNLIMITED,
+        )
+        .result
+    };
+    let plain = run(target.points(), 1);
+    for threads in [1, 2, 3] {
+        let d = run(&doubled, threads);
+        assert_eq!(d.transform, plain.transform, "{threads} threads");
+        assert_eq!(d.rmse_m, plain.rmse_m);
+        assert_eq!(d.correspondences, plain.correspondences);
+        assert_eq!(d.iterations, plain.iterations);
+    }
+}

@@ -228,20 +228,35 @@ fn pass_chunk(
         if e.lb >= 0.0 {
             let delta = dist_f32(&qf, &e.q0);
             // Best remembered point at q (ties by input index) and the farthest of them.
+            // Branch-free minimum (which cached point is nearest is unpredictable); an exact
+            // tie with the minimum so far (or an infinite distance) is settled below.
             let mut bd = f32::INFINITY;
             let mut worst = 0.0f32;
             let mut all = true;
+            let mut tie = false;
             for &c in &e.slots {
                 if c == NONE {
                     all = false;
                     continue;
                 }
                 let d = tree.dist2(c, &qf);
-                if d < bd || (d == bd && (nn == NONE || tree.id(c) < tree.id(nn))) {
-                    bd = d;
-                    nn = c;
-                }
+                tie |= d == bd;
+                let lt = d < bd;
+                bd = if lt { d } else { bd };
+                nn = if lt { c } else { nn };
                 worst = worst.max(d);
+            }
+            if tie {
+                // Rare: equidistant remembered points; the lowest input index wins.
+                bd = f32::INFINITY;
+                nn = NONE;
+                for &c in e.slots.iter().filter(|&&c| c != NONE) {
+                    let d = tree.dist2(c, &qf);
+                    if d < bd || (d == bd && (nn == NONE || tree.id(c) < tree.id(nn))) {
+                        bd = d;
+                        nn = c;
+                    }
+                }
             }
             let bdist = bd.sqrt();
             if nn != NONE && bdist + delta + margin < e.lb {

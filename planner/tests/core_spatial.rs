@@ -7,8 +7,8 @@ use nalgebra::Point3;
 use planner::outcome::Status;
 use planner::spatial::ece::euclidean_clusters_brute_force;
 use planner::spatial::{
-    euclidean_clusters, euclidean_clusters_budgeted, voxel_downsample_with_map, within_tolerance,
-    EceParams, KdIndex, KdTreeReference, NnTree,
+    euclidean_clusters, euclidean_clusters_budgeted, voxel_downsample, voxel_downsample_with_map,
+    within_tolerance, EceParams, KdIndex, KdTreeReference, NnTree,
 };
 use planner::{Budget, Channels, Cloud};
 use proptest::prelude::*;
@@ -219,6 +219,8 @@ fn voxel_counts_and_centroids_match_reference() {
         .unwrap();
     for leaf in [0.005f32, 0.02, 0.1] {
         let (d, map) = voxel_downsample_with_map(&c, leaf);
+        // The map-less entry point gives the same cloud.
+        assert_eq!(voxel_downsample(&c, leaf), d, "leaf {leaf}");
         let r = voxel_reference(&c, leaf);
         assert_eq!(d.len(), r.len(), "leaf {leaf}");
         for (k, (p, rgb)) in r.iter().enumerate() {

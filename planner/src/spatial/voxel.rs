@@ -35,6 +35,11 @@ struct Acc {
 /// centroid has no single organ). Also returns, for each input point, the output voxel it fell
 /// into (`u32::MAX` for skipped points). Panics if `leaf_m` is not positive (programming error).
 pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>) {
+    downsample(cloud, leaf_m, true)
+}
+
+/// Both entry points; `with_map == false` leaves the map empty (and skips its cost).
+fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>) {
     assert!(leaf_m > 0.0, "voxel leaf must be positive");
     let leaf = leaf_m as f64;
     let pts = cloud.points();
@@ -47,7 +52,7 @@ pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>
     if let Some(f) = first {
         let r = PackedGrid::cell(f, leaf);
         const BIAS: i64 = 1 << (AXIS_BITS - 1);
-        let fast = downsample_by(cloud, |p| {
+        let fast = downsample_by(cloud, with_map, |p| {
             let c = PackedGrid::cell(p, leaf);
             let x = c[0].wrapping_sub(r[0]).wrapping_add(BIAS) as u64;
             let y = c[1].wrapping_sub(r[1]).wrapping_add(BIAS) as u64;
@@ -58,15 +63,16 @@ pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>
             return out;
         }
     }
-    downsample_by(cloud, |p| {
+    downsample_by(cloud, with_map, |p| {
         let c = PackedGrid::cell(p, leaf);
         Some((c[0], c[1], c[2]))
     })
     .expect("general keys never fail")
 }
 
-/// Downsampling with keys from `key`; `None` as soon as `key` fails for a point.
-fn downsample_by<K, F>(cloud: &Cloud, key: F) -> Option<(Cloud, Vec<u32>)>
+/// Downsampling with keys from `key`; `None` as soon as `key` fails for a point. The map is
+/// left empty unless `with_map`.
+fn downsample_by<K, F>(cloud: &Cloud, with_map: bool, key: F) -> Option<(Cloud, Vec<u32>)>
 where
     K: Copy + Ord + std::hash::Hash + Eq,
     F: Fn(&Point3<f32>) -> Option<K>,
@@ -77,7 +83,11 @@ where
         HashMap::with_capacity_and_hasher(pts.len() / 8 + 16, KeyHash::default());
     let mut accs: Vec<Acc> = Vec::new();
     let mut keys: Vec<K> = Vec::new();
-    let mut slot_of = vec![u32::MAX; pts.len()];
+    let mut slot_of = if with_map {
+        vec![u32::MAX; pts.len()]
+    } else {
+        Vec::new()
+    };
     for (i, p) in pts.iter().enumerate() {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
             continue;
@@ -102,14 +112,18 @@ where
             }
         }
         a.n += 1;
-        slot_of[i] = slot;
+        if with_map {
+            slot_of[i] = slot;
+        }
     }
     drop(slot_by_key);
     let mut order: Vec<u32> = (0..accs.len() as u32).collect();
     order.sort_unstable_by_key(|&s| keys[s as usize]);
-    let mut rank = vec![0u32; accs.len()];
-    for (r, &s) in order.iter().enumerate() {
-        rank[s as usize] = r as u32;
+    let mut rank = vec![0u32; if with_map { accs.len() } else { 0 }];
+    if with_map {
+        for (r, &s) in order.iter().enumerate() {
+            rank[s as usize] = r as u32;
+        }
     }
     let mut out = Cloud::new(Channels {
         color: cols.is_some(),
@@ -138,8 +152,9 @@ where
 }
 
 /// Downsamples `cloud` to voxel centroids of size `leaf_m` (see [`voxel_downsample_with_map`]).
+/// The per-point map is not built.
 pub fn voxel_downsample(cloud: &Cloud, leaf_m: f32) -> Cloud {
-    voxel_downsample_with_map(cloud, leaf_m).0
+    downsample(cloud, leaf_m, false).0
 }
 
 #[cfg(test)]
@@ -160,5 +175,6 @@ mod tests {
         assert_eq!(d.points()[0], Point3::new(-0.1, 0.0, 0.0));
         assert!((d.points()[1] - Point3::new(0.2, 0.2, 0.2)).norm() < 1e-6);
         assert_eq!(map, vec![1, 1, 0, u32::MAX]);
+        assert_eq!(voxel_downsample(&c, 1.0), d);
     }
 }

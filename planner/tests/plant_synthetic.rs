@@ -298,10 +298,11 @@ fn segmentation_labels_95_percent_and_counts_every_node() {
 /// simulated melons, where the thesis SEA then starts every chain on a leaf and the shell rule
 /// labels the blade parts near the stem as petiole). The default segmentation (shape-based
 /// petioles, sheet-avoiding SEA with root-axis start points) must still find the stem, label at
-/// least 95 % of the points (the thesis configuration, printed alongside, gets ~88 %) and count the
-/// nodes to within one.
+/// least 95 % of the points (the thesis configuration, printed alongside, gets ~88 %) and find
+/// exactly the true petioles (ALGORITHMS.md §3.12).
 #[test]
 fn segmentation_survives_a_leaf_hiding_the_stem_base() {
+    let mut rim_off_petioles = Vec::new();
     for seed in [31, 32] {
         let p = SynthPlant::generate(
             &SynthPlantParams {
@@ -313,6 +314,7 @@ fn segmentation_survives_a_leaf_hiding_the_stem_base() {
             seed,
         );
         let truth = p.cloud.labels().unwrap();
+        let n_true = p.truth.nodes.len();
         let acc = |labels: &[u8]| {
             labels.iter().zip(truth).filter(|(a, b)| a == b).count() as f64 / truth.len() as f64
         };
@@ -342,32 +344,38 @@ fn segmentation_survives_a_leaf_hiding_the_stem_base() {
             rep.stem
         );
         assert!(acc(&rep.labels) >= 0.95, "accuracy {}", acc(&rep.labels));
-        // Petiole-count node rule (thesis) with petiole distances to the SEA stem only, not
-        // exact yet: the occluding blade's rim can pass as a petiole (seed 32 counts 7).
+        // Every petiole found, and nothing else: the occluding blade's rim near the root is
+        // thin and long and (with `petiole_attach_axis`, the stem axis interpolated through the
+        // missing stretch) near the stem, but it borders its blade along its whole length
+        // (`petiole_max_sheet_contact`). Without that test the rim passes as one or more
+        // petioles (40 seeds: exact 1 of 40; with it 40 of 40, measured 2026-12-13).
+        assert_eq!(rep.petioles.len(), n_true, "petiole clusters");
+        let mut no_rim = AnalyzeConfig::default();
+        no_rim.segment.petiole_max_sheet_contact = 1.0;
+        rim_off_petioles.push((analyze(&p.cloud, &no_rim).petioles.len(), n_true));
+        // Thesis node rule (petiole count), also with petiole distances to the SEA stem only.
         let mut petioles = AnalyzeConfig::default();
         petioles.segment.node_rule = planner::plant::NodeRule::Petioles;
+        assert_eq!(analyze(&p.cloud, &petioles).nodes, n_true, "petiole rule");
         petioles.segment.petiole_attach_axis = false;
         let pet = analyze(&p.cloud, &petioles);
-        assert!(
-            pet.nodes.abs_diff(p.truth.nodes.len()) <= 1,
-            "nodes {}",
-            pet.nodes
-        );
-        // Defaults: the extra blade belongs to no node of this synthetic plant, but the `Organs`
-        // rule counts every leaf as a node, and with `petiole_attach_axis` its rim near the
-        // root (where the stem is missing and the axis is interpolated) can pass as a petiole
-        // (seed 31 counts 8 of 6).
-        assert!(
-            rep.nodes >= p.truth.nodes.len() && rep.nodes <= p.truth.nodes.len() + 2,
-            "nodes {}",
-            rep.nodes
-        );
+        assert_eq!(pet.nodes, n_true, "petiole rule, SEA-stem attachment");
+        // Defaults (`Organs`): the extra blade belongs to no node of this synthetic plant (its
+        // generator gives it no petiole), but it touches no petiole and does not reach the stem,
+        // which is exactly how a leaf whose petiole is hidden looks; the rule counts such a
+        // leaf as a node by design (`node_count_exact_with_petioles_missing` needs that), so
+        // the count is exactly one above the truth (40 of 40 seeds, measured 2026-12-13).
+        assert_eq!(rep.nodes, n_true + 1, "nodes {:?}", rep.node_heights_m);
         assert!(
             rep.fruits.is_empty(),
             "no fruit on this plant: {:?}",
             rep.fruits
         );
     }
+    assert!(
+        rim_off_petioles.iter().any(|&(n, t)| n > t),
+        "without the rim test the blade rim passes as a petiole: {rim_off_petioles:?}"
+    );
 }
 
 /// The literal §3.11 blocking index (the pre-grid brute force of `optimizer.rs`), kept here as

@@ -107,8 +107,13 @@ fn tomato_seedling_organ_accuracy() {
     // leaf 1.000); 05-15 overall 0.809 (stem 0.751, petiole 0.413, leaf 0.837).
     // Issue 6 defaults (shape petiole rule, sheet-avoiding SEA, fruit voting): 05-08 overall
     // 0.882 (stem 0.542, leaf 1.000); 05-15 overall 0.904 (stem 0.691, petiole 0, leaf 0.988):
-    // overall up, the 05-15 stem floor lowered from 0.70 to 0.65 (fewer stem points: the petiole
-    // cause of the stem drop not investigated yet).
+    // overall up, the 05-15 stem floor lowered from 0.70 to 0.65. Cause of the stem drop
+    // (ablation, 2026-12-13): the sheet-avoiding SEA (`sea.shape_radius_m`) alone; with it off
+    // 05-15 gives eta_sp 0.951 at d_adj 1.5 mm and stem 0.751 again (overall 0.906); with it on
+    // the chains stop lower (points near the top are sheet-like at the rescaled 0.5 mm shape
+    // radius; where exactly was not traced), eta_sp 0.894 is already accepted at d_adj 0.9 mm,
+    // and the top stretch of the stem is lost. Root-axis start points, the axis gate, the petiole rule and
+    // fruit voting change nothing on either scan.
     for (file, adapt, per, acc) in &results {
         if *adapt {
             continue;

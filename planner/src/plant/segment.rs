@@ -42,6 +42,10 @@ pub struct SegmentConfig {
     /// main axis, `sqrt(lambda_2)`, is at most this (0.003 m; a blade patch of radius
     /// `shape_radius` spreads ~`shape_radius/2` = 5 mm, a 2–3 mm petiole 1.5–2.5 mm).
     pub thin_cross_m: f64,
+    /// `Shape` rule (§3.12 extension, like the whole rule): ... and is not a blade rim: at most this fraction of its
+    /// points lie within `tol_org` of a sheet-like leaf point (0.5; a petiole touches blade only
+    /// where it carries it, a rim strip borders its blade along its whole length). 1 = off.
+    pub petiole_max_sheet_contact: f64,
     /// `Shape` rule: a `tol_org`-connected group of thin points is a petiole when it is at
     /// least this long (extent along its main axis; 0.03 m — shorter thin bits are leaf edges).
     pub petiole_min_length_m: f64,
@@ -126,6 +130,7 @@ impl Default for SegmentConfig {
             petiole_rule: PetioleRule::Shape,
             shape_radius_m: 0.011,
             thin_cross_m: 0.003,
+            petiole_max_sheet_contact: 0.5,
             petiole_min_length_m: 0.02,
             petiole_attach_m: 0.05,
             petiole_min_radial: 0.5,
@@ -533,6 +538,19 @@ fn shape_petioles(
     let thin: Vec<usize> = (0..pts.len())
         .filter(|&i| labels[i] == LABEL_LEAF && shapes[i].is_thin(cfg.thin_cross_m))
         .collect();
+    // Sheet points: leaf points that are not thin (blade interior), for the rim test
+    // (`petiole_max_sheet_contact`: the rim of a blade hanging near the stem is thin and long).
+    let sheet_kd = (cfg.petiole_max_sheet_contact < 1.0).then(|| {
+        let mut is_thin = vec![false; pts.len()];
+        for &i in &thin {
+            is_thin[i] = true;
+        }
+        let sheet: Vec<nalgebra::Point3<f32>> = (0..pts.len())
+            .filter(|&i| labels[i] == LABEL_LEAF && !is_thin[i])
+            .map(|i| pts[i])
+            .collect();
+        KdIndex::build(&sheet)
+    });
     for (c, _) in weighted_clusters(cloud, &thin, weights, cfg.tol_org_m, 1) {
         let Some(&closest) = c
             .iter()
@@ -542,6 +560,18 @@ fn shape_petioles(
         };
         if stem_dist[closest] > cfg.petiole_attach_m {
             continue;
+        }
+        if let Some(skd) = &sheet_kd {
+            let touching = c
+                .iter()
+                .filter(|&&i| {
+                    skd.nearest(&pts[i])
+                        .is_some_and(|(_, d)| d as f64 <= cfg.tol_org_m)
+                })
+                .count();
+            if touching as f64 > cfg.petiole_max_sheet_contact * c.len() as f64 {
+                continue;
+            }
         }
         let Some(p) = pca(c.iter().map(|&i| &pts[i])) else {
             continue;

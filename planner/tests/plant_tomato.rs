@@ -5,7 +5,7 @@
 //! leaf = {3 cotyledon, 6 primordium}; unannotated (-1) points are not scored.
 
 use nalgebra::Point3;
-use planner::plant::pipeline::{analyze, AnalyzeConfig};
+use planner::plant::pipeline::{analyze, analyze_rescaling, AnalyzeConfig};
 use planner::plant::scale::{auto_length_scale, ScaleConfig};
 use planner::plant::{LABEL_LEAF, LABEL_PETIOLE, LABEL_STEM};
 use planner::Cloud;
@@ -70,6 +70,7 @@ fn score(labels: &[u8], class: &[i32]) -> ([f64; 3], f64) {
 #[test]
 fn tomato_seedling_organ_accuracy() {
     let mut results = Vec::new();
+    let mut rescaled = Vec::new();
     for file in [
         "BFS_05082025_annotated_ext.txt",
         "BFS_05152025_annotated_ext.txt",
@@ -101,6 +102,34 @@ fn tomato_seedling_organ_accuracy() {
         );
             results.push((file, adapt, per, acc));
         }
+        // As `phenotool analyze` (default `--rescale 1.5,2`): retried at larger scales while no
+        // stem is accepted (05-08 has none at k).
+        let base = AnalyzeConfig {
+            length_scale: k,
+            ..Default::default()
+        };
+        let rep = analyze_rescaling(&cloud, &base, &[1.5, 2.0]);
+        let (per, acc) = score(&rep.labels, &class);
+        println!(
+            "{file} rescaling {:?}: eta {:.3} accepted {} nodes {} leaves {} | stem {:.3} petiole {:.3} leaf {:.3} overall {acc:.3}",
+            rep.length_scales_tried,
+            rep.stem.eta_sp,
+            rep.stem.accepted,
+            rep.nodes,
+            rep.leaves.len(),
+            per[0],
+            per[1],
+            per[2]
+        );
+        rescaled.push((file, rep.stem.accepted, per, acc));
+    }
+    // Measured 2026-12-13: 05-08 accepted at 2 k, stem 0.806 petiole 0 leaf 0.914 overall
+    // 0.874 (stem up from 0.542, leaf down from 1.000); 05-15 accepted at k (as above).
+    for (file, accepted, per, acc) in &rescaled {
+        assert!(*accepted, "{file}: no stem accepted");
+        assert!(*acc >= 0.85, "{file}: overall {acc}");
+        assert!(per[0] >= 0.65, "{file}: stem {}", per[0]);
+        assert!(per[2] >= 0.88, "{file}: leaf {}", per[2]);
     }
     // Floors a little below what was measured on this data (2026-12-13, thesis parameters
     // rescaled by plant height, adapt_to_stem off): 05-08 overall 0.883 (stem 0.544, petiole 0,

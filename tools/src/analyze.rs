@@ -5,7 +5,8 @@
 //! +z (`--up`, `auto` = `planner::plant::scale::estimate_up_axis`) -> shift so the lowest point is
 //! z = 0 (the root level of `{P_i}`) -> `planner::plant::pipeline::analyze` with the thesis
 //! lengths rescaled to the plant size (`planner::plant::scale::auto_length_scale`, unless
-//! `--length-scale` is given) -> JSON report (+ optional labelled PLY in input order).
+//! `--length-scale` is given; with the automatic scale, retried at `--rescale` multiples while no
+//! stem is accepted, `analyze_rescaling`) -> JSON report (+ optional labelled PLY in input order).
 //!
 //! Centroids and regions in the JSON are in the analysis frame: metres, +z up, z = 0 at the
 //! lowest point, x/y = the input's horizontal axes after the up rotation and scaling.
@@ -13,7 +14,7 @@
 use anyhow::{bail, Context};
 use planner::io::{read_cloud_file_with, write_ply_file, ReadOptions};
 use planner::plant::filter::PlantFilterConfig;
-use planner::plant::pipeline::{analyze, AnalyzeConfig};
+use planner::plant::pipeline::{analyze, analyze_rescaling, AnalyzeConfig};
 use planner::plant::scale::{auto_length_scale, estimate_up_axis, up_rotation, ScaleConfig};
 use planner::Channels;
 use std::path::PathBuf;
@@ -37,6 +38,10 @@ pub struct Args {
     /// Multiply the thesis lengths by this instead of the automatic plant-size factor.
     #[arg(long)]
     pub length_scale: Option<f64>,
+    /// With the automatic factor: when no stem is accepted, retry at these multiples of it
+    /// (comma-separated; empty = no retry). See `planner::plant::pipeline::analyze_rescaling`.
+    #[arg(long, default_value = "1.5,2", value_delimiter = ',')]
+    pub rescale: Vec<f64>,
     /// Re-densify the stem with the measured stem thickness (not in the thesis).
     #[arg(long, default_value = "off", value_parser = ["on", "off"])]
     pub adapt_stem: String,
@@ -107,6 +112,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let (k_auto, plant_h, spacing) = auto_length_scale(&work, &ScaleConfig::default());
     let k = a.length_scale.unwrap_or(k_auto);
+    if a.rescale.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
+        bail!("--rescale factors must be positive");
+    }
     let filter = (a.hsv == "on").then(|| {
         if work.colors().is_none() {
             eprintln!("analyze: --hsv on but the cloud has no colour: HSV skipped");
@@ -123,7 +131,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         adapt_to_stem: a.adapt_stem == "on",
         ..Default::default()
     };
-    let report = analyze(&work, &cfg);
+    let report = if a.length_scale.is_some() {
+        analyze(&work, &cfg)
+    } else {
+        analyze_rescaling(&work, &cfg, &a.rescale)
+    };
 
     let axis_name = format!(
         "{}{}",
@@ -161,8 +173,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         write_ply_file(p, &out).with_context(|| format!("writing {}", p.display()))?;
     }
     eprintln!(
-        "analyze: {} points, up {axis_name}, k {k:.4}, height {:.4} m, stem eta {:.3} (accepted {}), nodes {}, leaves {}, {:.1} ms",
+        "analyze: {} points, up {axis_name}, k {:.4}, height {:.4} m, stem eta {:.3} (accepted {}), nodes {}, leaves {}, {:.1} ms",
         report.points_in,
+        report.length_scale,
         report.height_m,
         report.stem.eta_sp,
         report.stem.accepted,

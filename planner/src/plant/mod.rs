@@ -41,7 +41,7 @@ pub use occlusion::{
     StemHistogram,
 };
 pub use optimizer::{rank_viewpoints, OptimizerConfig, RankedViewpoint};
-pub use pipeline::{analyze, AnalyzeConfig, AnalyzeReport};
+pub use pipeline::{analyze, analyze_rescaling, AnalyzeConfig, AnalyzeReport};
 pub use sea::{SeaConfig, SeaIndex, StemCandidate, StemExtractor, StemResult};
 pub use segment::{segment_organs, NodeRule, OrganCluster, SegmentConfig, Segmentation};
 pub use viewpoints::{cylinder_viewpoints, CylinderConfig, CylinderViewpoint};

@@ -122,6 +122,8 @@ pub struct AnalyzeReport {
     pub length_scale: f64,
     /// Stem diameter estimate (only with `adapt_to_stem`).
     pub stem_diameter_m: Option<f64>,
+    /// Length scales run by [`analyze_rescaling`], in order (empty for a plain [`analyze`]).
+    pub length_scales_tried: Vec<f64>,
     /// Label per input point (input order).
     #[serde(skip)]
     pub labels: Vec<u8>,
@@ -237,4 +239,34 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.fruits = seg.fruits.clone();
     report.timings_ms.total = ms(t_all);
     report
+}
+
+/// Not in the thesis: [`analyze`] at `cfg.length_scale` and, while no stem is accepted (§3.9,
+/// `eta_sp < eta_sp_th` over the whole `d_adj` schedule), again at `length_scale * f` for each
+/// `f` of `factors` in turn; returns the first report with an accepted stem, else the one at
+/// `cfg.length_scale`. The plant-height scale (`plant::scale`) assumes the thesis melon's
+/// proportions; a seedling's stem is several times thicker relative to its height, and at the
+/// height scale SEA's steps (`d_th`, `d_adj`) are too fine to climb it (measured: TomatoPGT
+/// 05-08 accepted at 2 k, PRBonn tomato 03-10 at 2 k, none at k).
+pub fn analyze_rescaling(cloud: &Cloud, cfg: &AnalyzeConfig, factors: &[f64]) -> AnalyzeReport {
+    let mut tried = vec![cfg.length_scale];
+    let mut first = analyze(cloud, cfg);
+    if !first.stem.accepted {
+        for &f in factors {
+            let c = AnalyzeConfig {
+                length_scale: cfg.length_scale * f,
+                ..cfg.clone()
+            };
+            tried.push(c.length_scale);
+            let r = analyze(cloud, &c);
+            if r.stem.accepted {
+                return AnalyzeReport {
+                    length_scales_tried: tried,
+                    ..r
+                };
+            }
+        }
+    }
+    first.length_scales_tried = tried;
+    first
 }

@@ -159,6 +159,37 @@ fn occlusion_check_finds_a_removed_6cm_band_within_one_bin() {
     );
 }
 
+/// The §3.9 `d_adj` schedule takes a budget of SEA chains over all its attempts and returns an
+/// `Outcome`: on the 6 cm gap plant (accepted only once `d_adj` bridges the gap) a budget
+/// of one attempt's chains plus one stops in the second attempt, unaccepted, without regions.
+#[test]
+fn occlusion_check_budget_spans_the_d_adj_schedule() {
+    let params = SynthPlantParams {
+        points: 30_000,
+        stem_gap_m: Some((0.36, 0.42)),
+        ..Default::default()
+    };
+    let p = SynthPlant::generate(&params, 11);
+    let sea = SeaConfig::default();
+    let occ_cfg = OcclusionConfig::default();
+    let index = SeaIndex::build(&p.cloud, &sea).unwrap();
+    let full = occlusion_check(&index, &sea, &occ_cfg, Budget::UNLIMITED);
+    assert_eq!(full.status, Status::Done);
+    assert!(full.result.attempts.len() > 2, "{:?}", full.result.attempts);
+    let per_attempt = StemExtractor::new(sea)
+        .extract(&index, Budget::UNLIMITED)
+        .result
+        .candidates
+        .len() as u64;
+    let out = occlusion_check(&index, &sea, &occ_cfg, Budget::quanta(per_attempt + 1));
+    assert_eq!(out.status, Status::BudgetExhausted);
+    // `BudgetMeter::used` also counts the one refused charge that detects exhaustion.
+    assert!(out.quanta_used > per_attempt && out.quanta_used <= per_attempt + 2);
+    assert_eq!(out.result.attempts.len(), 2, "{:?}", out.result.attempts);
+    assert!(!out.result.accepted && out.result.regions.is_empty());
+    assert!(full.quanta_used > out.quanta_used);
+}
+
 #[test]
 fn optimizer_prefers_the_unblocked_viewpoint() {
     let (lo, hi) = (0.30, 0.36);

@@ -50,3 +50,55 @@ fn up_axis_is_recovered_on_real_scans() {
         assert!(ok as f64 >= 0.75 * total as f64, "{ok}/{total}");
     }
 }
+
+/// `phenotool analyze --up auto` ([`analyze_upright`]): the three best heuristic axes are
+/// analysed in turn and the first with an accepted stem wins. On both seedlings, in all six
+/// orientations, that is the true up (the heuristic alone misses 05-08 in 6 of 6).
+#[test]
+fn up_axis_with_the_stem_check_on_the_seedlings() {
+    use planner::plant::pipeline::{analyze_upright, AnalyzeConfig};
+    for f in [
+        "tomatopgt_tomato_seedling/BFS_05082025_annotated_ext.txt",
+        "tomatopgt_tomato_seedling/BFS_05152025_annotated_ext.txt",
+    ] {
+        let path = format!("{DATA}{f}");
+        let Ok(cloud) = read_cloud_file(&path) else {
+            println!("SKIP: {path} not readable");
+            continue;
+        };
+        let (mut ok, mut heuristic_ok) = (0, 0);
+        for axis in 0..3 {
+            for negative in [false, true] {
+                let to_axis = up_rotation(axis, negative).inverse();
+                let mut c = cloud.clone();
+                c.transform(&Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_rotation_matrix(&to_axis),
+                ));
+                let cands: Vec<(usize, bool)> = estimate_up_axis(&c, 0.1)
+                    .iter()
+                    .take(3)
+                    .map(|s| (s.axis, s.negative))
+                    .collect();
+                let (up, rep, tried) =
+                    analyze_upright(&c, &cands, &AnalyzeConfig::default(), None, &[1.5, 2.0])
+                        .unwrap();
+                let want = to_axis * Vector3::z();
+                let dir = |(a, n): (usize, bool)| up_rotation(a, n).inverse() * Vector3::z();
+                heuristic_ok += usize::from((dir(cands[0]) - want).norm() < 1e-9);
+                let hit = (dir((up.axis, up.negative)) - want).norm() < 1e-9;
+                ok += usize::from(hit);
+                println!(
+                    "{f}: true up {:?}, chosen {}{} after {tried} ({}), eta {:.3}",
+                    want.map(|v| v.round()),
+                    if up.negative { "-" } else { "+" },
+                    ["x", "y", "z"][up.axis],
+                    if hit { "right" } else { "WRONG" },
+                    rep.stem.eta_sp
+                );
+            }
+        }
+        println!("{f}: {ok}/6 with the stem check, {heuristic_ok}/6 heuristic alone");
+        assert_eq!(ok, 6, "{f}");
+    }
+}

@@ -2,8 +2,10 @@
 //!
 //! Steps: read (PLY / PCD / XYZ-TXT via `planner::io`, non-finite points kept so `--labels`
 //! lists every input point) -> scale to metres (`--units`, `--scale`) -> rotate the up axis to
-//! +z (`--up`, `auto` = `planner::plant::scale::estimate_up_axis`) -> shift so the lowest point is
-//! z = 0 (the root level of `{P_i}`) -> `planner::plant::pipeline::analyze` with the thesis
+//! +z (`--up`; `auto` = the best 3 axes of `planner::plant::scale::estimate_up_axis`, the first
+//! along which a stem is accepted, `planner::plant::pipeline::analyze_upright`) -> shift so the
+//! lowest point is z = 0 (the root level of `{P_i}`) -> `planner::plant::pipeline::analyze` with the
+//! thesis
 //! lengths rescaled to the plant size (`planner::plant::scale::auto_length_scale`, unless
 //! `--length-scale` is given; with the automatic scale, retried at `--rescale` multiples while no
 //! stem is accepted, `analyze_rescaling`) -> JSON report (+ optional labelled PLY in input order).
@@ -14,8 +16,8 @@
 use anyhow::{bail, Context};
 use planner::io::{read_cloud_file_with, write_ply_file, ReadOptions};
 use planner::plant::filter::PlantFilterConfig;
-use planner::plant::pipeline::{analyze, analyze_rescaling, AnalyzeConfig};
-use planner::plant::scale::{auto_length_scale, estimate_up_axis, up_rotation, ScaleConfig};
+use planner::plant::pipeline::{analyze_upright, AnalyzeConfig};
+use planner::plant::scale::{auto_length_scale, estimate_up_axis, ScaleConfig};
 use planner::Channels;
 use std::path::PathBuf;
 
@@ -29,7 +31,8 @@ pub struct Args {
     /// Explicit factor to metres (overrides --units).
     #[arg(long)]
     pub scale: Option<f64>,
-    /// Up axis of the file: x|y|z|-x|-y|-z|auto.
+    /// Up axis of the file: x|y|z|-x|-y|-z|auto (auto: the first of the 3 best shape-heuristic
+    /// axes along which a stem is accepted).
     #[arg(long, default_value = "z", allow_hyphen_values = true)]
     pub up: String,
     /// HSV colour filter (Table 7.4) + ECE noise removal before the analysis (needs colour).
@@ -52,6 +55,9 @@ pub struct Args {
     #[arg(long)]
     pub labels: Option<PathBuf>,
 }
+
+/// `--up auto`: how many of the best-scoring up axes are analysed before giving up on a stem.
+const UP_TRIES: usize = 3;
 
 fn parse_up(s: &str) -> anyhow::Result<Option<(usize, bool)>> {
     Ok(Some(match s {
@@ -88,32 +94,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     for p in work.points_mut() {
         *p *= to_m as f32;
     }
-    let up_scores = match parse_up(&a.up)? {
+    let candidates: Vec<(usize, bool)> = match parse_up(&a.up)? {
         Some(ax) => vec![ax],
         None => estimate_up_axis(&work, 0.1)
             .iter()
+            .take(UP_TRIES)
             .map(|s| (s.axis, s.negative))
             .collect(),
     };
-    let (axis, negative) = up_scores[0];
-    let rot = up_rotation(axis, negative);
-    work.transform(&nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::identity(),
-        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
-    ));
-    let z_min = work
-        .points()
-        .iter()
-        .filter(|p| p.z.is_finite())
-        .map(|p| p.z)
-        .fold(f32::INFINITY, f32::min);
-    for p in work.points_mut() {
-        p.z -= z_min;
-    }
-    let (k_auto, plant_h, spacing) = auto_length_scale(&work, &ScaleConfig::default());
-    let k = a.length_scale.unwrap_or(k_auto);
     if a.rescale.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
-        bail!("--rescale factors must be positive");
+        bail!("--rescale must list positive factors");
     }
     let filter = (a.hsv == "on").then(|| {
         if work.colors().is_none() {
@@ -127,15 +117,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     });
     let cfg = AnalyzeConfig {
         filter,
-        length_scale: k,
         adapt_to_stem: a.adapt_stem == "on",
         ..Default::default()
     };
-    let report = if a.length_scale.is_some() {
-        analyze(&work, &cfg)
-    } else {
-        analyze_rescaling(&work, &cfg, &a.rescale)
-    };
+    let (up, report, axes_tried) =
+        analyze_upright(&work, &candidates, &cfg, a.length_scale, &a.rescale)
+            .context("no up-axis candidate")?;
+    let (axis, negative) = (up.axis, up.negative);
+    let (k_auto, plant_h, spacing) = auto_length_scale(&up.cloud, &ScaleConfig::default());
 
     let axis_name = format!(
         "{}{}",
@@ -148,7 +137,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "to_metres": to_m,
         "up_axis": axis_name,
         "up_requested": a.up,
-        "z_shift_m": -(z_min as f64),
+        "z_shift_m": up.z_shift_m,
+        "up_candidates": candidates
+            .iter()
+            .map(|&(ax, neg)| format!("{}{}", if neg { "-" } else { "" }, ["x", "y", "z"][ax]))
+            .collect::<Vec<_>>(),
+        "up_axes_analysed": axes_tried,
         "median_spacing_m": spacing,
         "extent_up_m": plant_h,
         "length_scale_auto": k_auto,

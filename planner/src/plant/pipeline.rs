@@ -270,3 +270,87 @@ pub fn analyze_rescaling(cloud: &Cloud, cfg: &AnalyzeConfig, factors: &[f64]) ->
     first.length_scales_tried = tried;
     first
 }
+
+/// One up-axis choice of [`analyze_upright`]: the signed axis, and the cloud turned so that it
+/// is +z with the lowest finite point at z = 0 (the root level of `{P_i}`).
+#[derive(Clone, Debug)]
+pub struct Upright {
+    pub axis: usize,
+    pub negative: bool,
+    /// The z shift applied after the rotation (`-z_min`).
+    pub z_shift_m: f64,
+    pub cloud: Cloud,
+}
+
+/// `cloud` (metres) turned so that the signed axis `(axis, negative)` is +z, lowest point at 0.
+pub fn upright(cloud: &Cloud, axis: usize, negative: bool) -> Upright {
+    let rot = super::scale::up_rotation(axis, negative);
+    let mut c = cloud.clone();
+    c.transform(&nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::identity(),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    ));
+    let z_min = c
+        .points()
+        .iter()
+        .filter(|p| p.z.is_finite())
+        .map(|p| p.z)
+        .fold(f32::INFINITY, f32::min);
+    let z_min = if z_min.is_finite() { z_min } else { 0.0 };
+    for p in c.points_mut() {
+        p.z -= z_min;
+    }
+    Upright {
+        axis,
+        negative,
+        z_shift_m: -(z_min as f64),
+        cloud: c,
+    }
+}
+
+/// Not in the thesis (`phenotool analyze --up auto`): tries the signed up axes `candidates` in
+/// order (best first, e.g. from [`super::scale::estimate_up_axis`]); for each, the cloud is
+/// turned upright and analysed at `length_scale`, or, when that is `None`, at the plant-size
+/// scale of the upright cloud ([`super::scale::auto_length_scale`]) with the [`analyze_rescaling`]
+/// retries; the first axis along which a stem is accepted (§3.9) wins, else the first candidate.
+/// SEA only climbs +z (§3.8), so a wrong up axis rarely yields an accepted stem (measured:
+/// TomatoPGT 05-08, for which the shape heuristic prefers -y, has no stem along -y and one along
+/// +z). `cfg.length_scale` is ignored. Returns the chosen upright cloud, its report and the
+/// number of axes analysed; `None` without candidates.
+pub fn analyze_upright(
+    cloud: &Cloud,
+    candidates: &[(usize, bool)],
+    cfg: &AnalyzeConfig,
+    length_scale: Option<f64>,
+    factors: &[f64],
+) -> Option<(Upright, AnalyzeReport, usize)> {
+    let mut first: Option<(Upright, AnalyzeReport)> = None;
+    for (n, &(axis, negative)) in candidates.iter().enumerate() {
+        let up = upright(cloud, axis, negative);
+        let rep = match length_scale {
+            Some(k) => analyze(
+                &up.cloud,
+                &AnalyzeConfig {
+                    length_scale: k,
+                    ..cfg.clone()
+                },
+            ),
+            None => {
+                let scale = super::scale::ScaleConfig::default();
+                let (k, _, _) = super::scale::auto_length_scale(&up.cloud, &scale);
+                let c = AnalyzeConfig {
+                    length_scale: k,
+                    ..cfg.clone()
+                };
+                analyze_rescaling(&up.cloud, &c, factors)
+            }
+        };
+        if rep.stem.accepted {
+            return Some((up, rep, n + 1));
+        }
+        if first.is_none() {
+            first = Some((up, rep));
+        }
+    }
+    first.map(|(u, r)| (u, r, candidates.len()))
+}

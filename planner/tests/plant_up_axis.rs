@@ -4,8 +4,20 @@
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use planner::io::read_cloud_file;
 use planner::plant::scale::{estimate_up_axis, up_rotation};
+use planner::Cloud;
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/");
+
+/// `cloud` (z up) turned so that its up lies on the signed axis `(axis, negative)`; and that up.
+fn oriented(cloud: &Cloud, axis: usize, negative: bool) -> (Cloud, Vector3<f64>) {
+    let to_axis = up_rotation(axis, negative).inverse();
+    let mut c = cloud.clone();
+    c.transform(&Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_rotation_matrix(&to_axis),
+    ));
+    (c, to_axis * Vector3::z())
+}
 
 #[test]
 fn up_axis_is_recovered_on_real_scans() {
@@ -26,15 +38,9 @@ fn up_axis_is_recovered_on_real_scans() {
         // Put the true up (+z) on each signed axis in turn; the estimate must undo it.
         for axis in 0..3 {
             for negative in [false, true] {
-                let to_axis = up_rotation(axis, negative).inverse();
-                let mut c = cloud.clone();
-                c.transform(&Isometry3::from_parts(
-                    Translation3::identity(),
-                    UnitQuaternion::from_rotation_matrix(&to_axis),
-                ));
+                let (c, want) = oriented(&cloud, axis, negative);
                 let est = estimate_up_axis(&c, 0.1)[0];
                 let got = up_rotation(est.axis, est.negative).inverse() * Vector3::z();
-                let want = to_axis * Vector3::z();
                 total += 1;
                 if (got - want).norm() < 1e-9 {
                     ok += 1;
@@ -69,12 +75,7 @@ fn up_axis_with_the_stem_check_on_the_seedlings() {
         let (mut ok, mut heuristic_ok) = (0, 0);
         for axis in 0..3 {
             for negative in [false, true] {
-                let to_axis = up_rotation(axis, negative).inverse();
-                let mut c = cloud.clone();
-                c.transform(&Isometry3::from_parts(
-                    Translation3::identity(),
-                    UnitQuaternion::from_rotation_matrix(&to_axis),
-                ));
+                let (c, want) = oriented(&cloud, axis, negative);
                 let cands: Vec<(usize, bool)> = estimate_up_axis(&c, 0.1)
                     .iter()
                     .take(3)
@@ -83,7 +84,6 @@ fn up_axis_with_the_stem_check_on_the_seedlings() {
                 let (up, rep, tried) =
                     analyze_upright(&c, &cands, &AnalyzeConfig::default(), None, &[1.5, 2.0])
                         .unwrap();
-                let want = to_axis * Vector3::z();
                 let dir = |(a, n): (usize, bool)| up_rotation(a, n).inverse() * Vector3::z();
                 heuristic_ok += usize::from((dir(cands[0]) - want).norm() < 1e-9);
                 let hit = (dir((up.axis, up.negative)) - want).norm() < 1e-9;

@@ -5,7 +5,7 @@
 //! leaf = {3 cotyledon, 6 primordium}; unannotated (-1) points are not scored.
 
 use nalgebra::Point3;
-use planner::plant::pipeline::{analyze, AnalyzeConfig};
+use planner::plant::pipeline::{analyze, analyze_rescaling, AnalyzeConfig};
 use planner::plant::scale::{auto_length_scale, ScaleConfig};
 use planner::plant::{LABEL_LEAF, LABEL_PETIOLE, LABEL_STEM};
 use planner::Cloud;
@@ -70,6 +70,7 @@ fn score(labels: &[u8], class: &[i32]) -> ([f64; 3], f64) {
 #[test]
 fn tomato_seedling_organ_accuracy() {
     let mut results = Vec::new();
+    let mut rescaled = Vec::new();
     for file in [
         "BFS_05082025_annotated_ext.txt",
         "BFS_05152025_annotated_ext.txt",
@@ -101,14 +102,47 @@ fn tomato_seedling_organ_accuracy() {
         );
             results.push((file, adapt, per, acc));
         }
+        // As `phenotool analyze` (default `--rescale 1.5,2`): retried at larger scales while no
+        // stem is accepted (05-08 has none at k).
+        let base = AnalyzeConfig {
+            length_scale: k,
+            ..Default::default()
+        };
+        let rep = analyze_rescaling(&cloud, &base, &[1.5, 2.0]);
+        let (per, acc) = score(&rep.labels, &class);
+        println!(
+            "{file} rescaling {:?}: eta {:.3} accepted {} nodes {} leaves {} | stem {:.3} petiole {:.3} leaf {:.3} overall {acc:.3}",
+            rep.length_scales_tried,
+            rep.stem.eta_sp,
+            rep.stem.accepted,
+            rep.nodes,
+            rep.leaves.len(),
+            per[0],
+            per[1],
+            per[2]
+        );
+        rescaled.push((file, rep.stem.accepted, per, acc));
+    }
+    // Measured 2026-12-13: 05-08 accepted at 2 k, stem 0.806 petiole 0 leaf 0.914 overall
+    // 0.874 (stem up from 0.542, leaf down from 1.000); 05-15 accepted at k (as above).
+    for (file, accepted, per, acc) in &rescaled {
+        assert!(*accepted, "{file}: no stem accepted");
+        assert!(*acc >= 0.85, "{file}: overall {acc}");
+        assert!(per[0] >= 0.65, "{file}: stem {}", per[0]);
+        assert!(per[2] >= 0.88, "{file}: leaf {}", per[2]);
     }
     // Floors a little below what was measured on this data (2026-12-13, thesis parameters
     // rescaled by plant height, adapt_to_stem off): 05-08 overall 0.883 (stem 0.544, petiole 0,
     // leaf 1.000); 05-15 overall 0.809 (stem 0.751, petiole 0.413, leaf 0.837).
     // Issue 6 defaults (shape petiole rule, sheet-avoiding SEA, fruit voting): 05-08 overall
     // 0.882 (stem 0.542, leaf 1.000); 05-15 overall 0.904 (stem 0.691, petiole 0, leaf 0.988):
-    // overall up, the 05-15 stem floor lowered from 0.70 to 0.65 (fewer stem points: the petiole
-    // cause of the stem drop not investigated yet).
+    // overall up, the 05-15 stem floor lowered from 0.70 to 0.65. Cause of the stem drop
+    // (ablation, 2026-12-13): the sheet-avoiding SEA (`sea.shape_radius_m`) alone; with it off
+    // 05-15 gives eta_sp 0.951 at d_adj 1.5 mm and stem 0.751 again (overall 0.906); with it on
+    // the chains stop lower (points near the top are sheet-like at the rescaled 0.5 mm shape
+    // radius; where exactly was not traced), eta_sp 0.894 is already accepted at d_adj 0.9 mm,
+    // and the top stretch of the stem is lost. Root-axis start points, the axis gate, the petiole rule and
+    // fruit voting change nothing on either scan.
     for (file, adapt, per, acc) in &results {
         if *adapt {
             continue;

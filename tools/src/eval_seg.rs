@@ -63,6 +63,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             (name.to_string(), row.into())
         })
         .collect();
+    let leaf_instances = cloud
+        .instances()
+        .map(|ti| leaf_instance_agreement(&truth, ti, &rep.labels, &rep.instances));
     let out = serde_json::json!({
         "cloud": a.cloud.display().to_string(),
         "points": total,
@@ -74,9 +77,66 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "nodes": rep.nodes,
         "node_heights_m": rep.node_heights_m.iter().map(|z| (z * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
         "leaves": rep.leaves.len(),
+        "leaf_instances": leaf_instances,
         "status": rep.status,
         "ms": rep.timings_ms.total,
     });
     println!("{}", serde_json::to_string(&out)?);
     Ok(())
+}
+
+/// How predicted leaf instances cover the true leaves (truth `instance` column): a true leaf is
+/// split when more than one predicted leaf instance holds at least `SHARE` of its points; a
+/// predicted leaf is merged when it holds at least `SHARE` of more than one true leaf; leaves of
+/// other plants (neighbours reaching into the ROI) are counted apart — truth calls them "leaf",
+/// so they are right for the organ accuracy but each is a node / leaf too many.
+fn leaf_instance_agreement(
+    truth_label: &[u8],
+    truth_inst: &[u32],
+    pred_label: &[u8],
+    pred_inst: &[u32],
+) -> serde_json::Value {
+    use std::collections::BTreeMap;
+    const SHARE: f64 = 0.1;
+    // (true leaf, predicted leaf) -> points
+    let mut pair: BTreeMap<(u32, u32), u64> = BTreeMap::new();
+    let mut t_total: BTreeMap<u32, u64> = BTreeMap::new();
+    for i in 0..truth_label.len().min(pred_label.len()) {
+        if truth_label[i] != LABEL_LEAF || truth_inst[i] == 0 {
+            continue;
+        }
+        *t_total.entry(truth_inst[i]).or_default() += 1;
+        if pred_label[i] == LABEL_LEAF && pred_inst[i] != 0 {
+            *pair.entry((truth_inst[i], pred_inst[i])).or_default() += 1;
+        }
+    }
+    let mut parts: BTreeMap<u32, u32> = BTreeMap::new();
+    let mut covers: BTreeMap<u32, u32> = BTreeMap::new();
+    for (&(t, p), &n) in &pair {
+        if n as f64 >= SHARE * t_total[&t] as f64 {
+            *parts.entry(t).or_default() += 1;
+            *covers.entry(p).or_default() += 1;
+        }
+    }
+    // The plant the cloud is of: the owner of most true stem points (sim instance ids are
+    // `(plant + 1) * 1000 + organ`, `hal::sim::PointTruth::instance_id`).
+    let mut stem_owner: BTreeMap<u32, u64> = BTreeMap::new();
+    for (l, t) in truth_label.iter().zip(truth_inst) {
+        if *l == LABEL_STEM && *t != 0 {
+            *stem_owner.entry(t / 1000).or_default() += 1;
+        }
+    }
+    let own = stem_owner.iter().max_by_key(|e| *e.1).map(|e| *e.0);
+    let foreign = t_total
+        .keys()
+        .filter(|t| own.is_some_and(|o| **t / 1000 != o))
+        .count();
+    serde_json::json!({
+        "true_leaves": t_total.len(),
+        "true_leaves_of_other_plants": foreign,
+        "true_leaves_split": parts.values().filter(|&&k| k > 1).count(),
+        "true_leaves_unmatched": t_total.len() - parts.len(),
+        "predicted_leaves_merging": covers.values().filter(|&&k| k > 1).count(),
+        "parts_per_true_leaf": parts.values().collect::<Vec<_>>(),
+    })
 }

@@ -237,11 +237,13 @@ fn write_plant_clouds(rec: &mut PlantRecord, w: &WorkspaceView, dir: &Path) {
     if planner::io::write_ply_file(dir.join(name("merged")), &merged).is_ok() {
         rec.clouds.push(name("merged"));
     }
-    // Simulated runs: the merged cloud with its ground-truth organ labels (`label` column), for
-    // offline evaluation (`phenotool eval-seg`).
+    // Simulated runs: the merged cloud with its ground-truth organ labels (`label` column) and
+    // organ instances (`instance`: node index per plant organ), for offline evaluation
+    // (`phenotool eval-seg`).
     if w.global.labels().is_some_and(|l| l.len() == w.global.len()) {
         let mut truth = Cloud::new(Channels {
             label: true,
+            instance: w.global.instances().is_some(),
             ..Channels::XYZ_RGB
         });
         let _ = truth.extend_from(w.global);

@@ -65,6 +65,9 @@ pub enum Corruption {
     ShortReply,
     /// Any channel: random-looking bytes instead of a reply.
     Garbage,
+    /// Modbus: while active (a window, `duration_ms`), the status block reports J2 at 200 deg,
+    /// beyond its +-180 deg limit (issue 4 "out-of-range values are flagged").
+    JointBeyondLimit,
 }
 
 /// One fault kind. Message faults act on individual replies / frames of `channel`.

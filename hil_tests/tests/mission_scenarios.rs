@@ -366,6 +366,71 @@ fn s4_mission_modbus_stall_pauses_then_continues() {
     );
 }
 
+/// Issue 4 "out-of-range values are flagged", at mission level: for 1 s the mock TM's status
+/// block reports J2 at 200 deg (limit +-180). The driver flags the samples
+/// (`ArmState::out_of_range`, counter `range_flagged`), the mission SafeStops on the first one
+/// (`ArmOutOfRange`: zero UGV motion + `StopAndClearBuffer()`), holds while they last — no phase
+/// change, so no motion, until the window is over — and then recovers and ends the row.
+#[test]
+fn s4b_mission_joint_beyond_limit_safe_stops_until_the_status_is_sane() {
+    use hil_tests::{Channel, Corruption, Fault, FaultEvent, FaultPlan};
+    use rt::mission::phase::Phase;
+    let mut cfg = loopback_config(1);
+    cfg.executor.bare_sleep_baseline_ticks = 0;
+    cfg.watchdogs.ugv_feedback.limit_ms = 400; // only the arm status is under test here
+    let (at_ms, for_ms) = (4500u64, 1000u64);
+    let mut req = RunRequest::new(cfg, out_dir("s4b-mission"));
+    req.loopback_faults.tm = FaultPlan {
+        events: vec![FaultEvent::at(
+            at_ms,
+            Fault::Corrupt {
+                channel: Channel::Modbus,
+                corruption: Corruption::JointBeyondLimit,
+            },
+        )
+        .for_ms(for_ms)],
+    };
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let ph = phases(&recs);
+    let k = ph
+        .iter()
+        .position(|(t, p, n)| {
+            *p == Phase::SafeStop
+                && *n == rt::telemetry::Note::ArmOutOfRange
+                && *t >= Duration::from_millis(at_ms.saturating_sub(1500))
+                && *t <= Duration::from_millis(at_ms + for_ms + 500)
+        })
+        .expect("SafeStop on the out-of-range arm status is logged");
+    let stop_t = ph[k].0;
+    let next_t = ph.get(k + 1).map(|p| p.0).expect("the mission went on");
+    eprintln!(
+        "out-of-range SafeStop at {:.3} s, next phase at {:.3} s",
+        stop_t.as_secs_f64(),
+        next_t.as_secs_f64()
+    );
+    // Held (no phase change, so nothing commanded) through the window: the stop comes with the
+    // first flagged sample, the next phase only after the samples are sane again (plus the
+    // recovery hold); half the window is a bound a loaded machine cannot miss by lateness alone.
+    assert!(
+        next_t >= stop_t + Duration::from_millis(for_ms / 2),
+        "the mission held while the status was out of range (stop {stop_t:?}, next {next_t:?})"
+    );
+    let flagged = res
+        .report
+        .faults
+        .get("tm5.range_flagged")
+        .copied()
+        .unwrap_or(0);
+    assert!(flagged >= 5, "the driver flagged the samples ({flagged})");
+    assert_eq!(res.report.ended, "end_of_row");
+    assert_eq!(
+        res.report.plants.len(),
+        1,
+        "the plant is reported, not lost"
+    );
+}
+
 /// Scenarios 5, 6 and 7 at mission level, in one mission: Modbus exception and truncated
 /// replies, a Listen Node CPERR on a motion script (the driver resends it: `listen_retry_max`
 /// from `[tm]`), and corrupt CAN traffic (unknown ids, wrong DLC, bad cannelloni version). Each

@@ -69,6 +69,9 @@ pub enum Note {
         attempt: u8,
         shift_m: f64,
     },
+    /// The arm's status held a value no sane controller reports (`ArmState::out_of_range`: a
+    /// joint beyond its limit, NaN / infinite): nothing moves on it (SafeStop until it clears).
+    ArmOutOfRange,
 }
 
 /// One telemetry record.

@@ -145,15 +145,27 @@ fn in_range(addr: u16, cnt: u16, base: u16, len: u16) -> bool {
     cnt >= 1 && addr >= base && u32::from(addr) + u32::from(cnt) <= u32::from(base) + u32::from(len)
 }
 
-/// Answers one request from the register image (no faults).
-fn answer(shared: &TmShared, req: &Request<'_>, short: bool) -> Result<Response, ExceptionCode> {
+/// J2 as the mock reports it during a `JointBeyondLimit` window (limit +-180 deg).
+const J2_BEYOND_LIMIT_DEG: f32 = 200.0;
+
+/// Answers one request from the register image (no faults but `short` and `beyond_limit`).
+fn answer(
+    shared: &TmShared,
+    req: &Request<'_>,
+    short: bool,
+    beyond_limit: bool,
+) -> Result<Response, ExceptionCode> {
     let cut = |n: u16| if short { n.saturating_sub(1) } else { n };
     match req {
         Request::ReadInputRegisters(addr, cnt) => {
             if !in_range(*addr, *cnt, reg::STATUS_BASE, reg::STATUS_LEN) {
                 return Err(ExceptionCode::IllegalDataAddress);
             }
-            let regs = shared.status.to_registers();
+            let mut status = shared.status;
+            if beyond_limit {
+                status.joints_deg[1] = J2_BEYOND_LIMIT_DEG;
+            }
+            let regs = status.to_registers();
             let off = usize::from(addr - reg::STATUS_BASE);
             let n = usize::from(cut(*cnt));
             Ok(Response::ReadInputRegisters(regs[off..off + n].to_vec()))
@@ -294,13 +306,27 @@ impl tokio_modbus::server::Service for TmService {
                 }
                 _ => {}
             }
+            let beyond_limit = faults
+                .active(Instant::now(), |f| {
+                    matches!(
+                        f,
+                        Fault::Corrupt {
+                            channel: Channel::Modbus,
+                            corruption: Corruption::JointBeyondLimit
+                        }
+                    )
+                })
+                .is_some();
+            if beyond_limit {
+                stats.modbus_corrupted.inc();
+            }
             let mut g = shared.lock().unwrap_or_else(|e| e.into_inner());
             let r = match &req.request {
                 Request::WriteSingleCoil(addr, on) => {
                     stats.coil_writes.inc();
                     write_coil(&mut g, *addr, *on)
                 }
-                other => answer(&g, other, short),
+                other => answer(&g, other, short, beyond_limit),
             };
             drop(g);
             match r {

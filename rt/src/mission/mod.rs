@@ -820,11 +820,18 @@ impl Mission {
         };
         let trip = self.wd.check(now, &inputs);
         let arm_fault = self.arm.is_some_and(|a| a.error);
+        let arm_out_of_range = self.arm.is_some_and(|a| a.out_of_range);
         let ugv_fault = self
             .ugv
             .is_some_and(|u| u.vehicle_state != VehicleState::Normal);
         if arm_fault {
             self.safe_stop(now, io, SafeCause::Fault, Note::ArmFault);
+            return true;
+        }
+        if arm_out_of_range {
+            // The joints the envelope checks against can no longer be trusted (issue 4 flags
+            // them, the safety rule "nothing moves without the envelope check" applies).
+            self.safe_stop(now, io, SafeCause::Fault, Note::ArmOutOfRange);
             return true;
         }
         if ugv_fault {
@@ -2022,7 +2029,9 @@ impl Mission {
             job_since: None,
         };
         let healthy = self.wd.check(now, &inputs).is_none()
-            && self.arm.is_some_and(|a| !a.error && !a.moving)
+            && self
+                .arm
+                .is_some_and(|a| !a.error && !a.out_of_range && !a.moving)
             && self
                 .ugv
                 .is_some_and(|u| u.vehicle_state == VehicleState::Normal);

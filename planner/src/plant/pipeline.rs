@@ -354,3 +354,81 @@ pub fn analyze_upright(
     }
     first.map(|(u, r)| (u, r, candidates.len()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{SynthPlant, SynthPlantParams};
+
+    /// FNV-1a over everything [`analyze`] decides: per-point labels and instances, node
+    /// heights, organ summaries and fruits (f64 bits), stem summary.
+    fn fingerprint(r: &AnalyzeReport) -> u64 {
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        eat(&r.labels);
+        for i in &r.instances {
+            eat(&i.to_le_bytes());
+        }
+        eat(&(r.nodes as u64).to_le_bytes());
+        let mut f = |x: f64| eat(&x.to_bits().to_le_bytes());
+        r.node_heights_m.iter().for_each(|&z| f(z));
+        for o in r.leaves.iter().chain(&r.petioles) {
+            f(o.instance as f64);
+            f(o.points as f64);
+            o.centroid_m.iter().chain(&o.extent_m).for_each(|&x| f(x));
+        }
+        for fr in &r.fruits {
+            fr.center_m.iter().for_each(|&x| f(x));
+            f(fr.radius_m);
+            f(fr.votes as f64);
+            f(fr.direction_bias);
+        }
+        f(r.stem.points as f64);
+        f(r.stem.sea_points_d1 as f64);
+        f(r.stem.score);
+        f(r.stem.eta_sp);
+        h
+    }
+
+    /// The issue-2 benchmark plant (`phenotool bench segment --plant issue2`, and the criterion
+    /// bench's variant with a stem gap) segments exactly as before the issue-3 speed-ups. The
+    /// expected fingerprints were printed by this test run against the code before those
+    /// changes (commit d479767).
+    #[test]
+    fn issue2_benchmark_plant_results_are_unchanged() {
+        let plants = [
+            (
+                SynthPlantParams::issue2_benchmark(300_000, 0.001),
+                0x3878_65ee_29dd_dc91u64,
+            ),
+            (
+                SynthPlantParams {
+                    stem_gap_m: Some((0.30, 0.36)),
+                    ..SynthPlantParams::issue2_benchmark(300_000, 0.001)
+                },
+                0x3374_ef44_ec28_52d8,
+            ),
+        ];
+        let mut got = Vec::new();
+        for (params, _) in &plants {
+            let p = SynthPlant::generate(params, 1);
+            let r = analyze(&p.cloud, &AnalyzeConfig::default());
+            eprintln!(
+                "nodes {} leaves {} petioles {} fruits {} fingerprint {:#018x}",
+                r.nodes,
+                r.leaves.len(),
+                r.petioles.len(),
+                r.fruits.len(),
+                fingerprint(&r)
+            );
+            got.push(fingerprint(&r));
+        }
+        let want: Vec<u64> = plants.iter().map(|p| p.1).collect();
+        assert_eq!(got, want);
+    }
+}

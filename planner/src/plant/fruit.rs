@@ -6,6 +6,7 @@
 //! become fruits; every point within `shell` of a fruit's sphere is labelled fruit.
 
 use crate::cloud::Cloud;
+use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::{euclidean_clusters, EceParams, KdIndex};
 use nalgebra::{Matrix4, Point3, Vector3, Vector4};
 
@@ -72,6 +73,12 @@ pub struct Fruit {
 /// Algebraic sphere fit `|p|^2 = 2 c.p + d` (coordinates relative to `origin`); returns centre,
 /// radius and RMS radial residual. `None` when degenerate.
 pub fn fit_sphere(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64, f64)> {
+    fit_sphere_in(pts, f64::NEG_INFINITY, f64::INFINITY)
+}
+
+/// [`fit_sphere`], `None` also when the radius is outside `[r_min, r_max]` (the residual is
+/// then not computed; otherwise the same values).
+fn fit_sphere_in(pts: &[Vector3<f64>], r_min: f64, r_max: f64) -> Option<(Vector3<f64>, f64, f64)> {
     if pts.len() < 6 {
         return None;
     }
@@ -89,6 +96,9 @@ pub fn fit_sphere(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64, f64)> {
         return None;
     }
     let r = r2.sqrt();
+    if !(r >= r_min && r <= r_max) {
+        return None;
+    }
     let res = (pts
         .iter()
         .map(|p| ((p - c).norm() - r).powi(2))
@@ -97,6 +107,9 @@ pub fn fit_sphere(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64, f64)> {
         .sqrt();
     Some((c, r, res))
 }
+
+/// Candidates per work chunk of the sphere fits in [`detect_fruits`].
+const FIT_CHUNK: usize = 2048;
 
 /// Detects fruits among `candidates` (indices into `points`, searched in `kd` built over
 /// `points`). Returns the fruits and, per fruit, the member indices (subset of `candidates`).
@@ -114,24 +127,38 @@ pub fn detect_fruits(
         ok[i] = true;
     }
     let v = |p: &Point3<f32>| Vector3::new(p.x as f64, p.y as f64, p.z as f64);
-    let mut nbrs = Vec::new();
-    let mut local = Vec::new();
-    let mut centres = Vec::new();
-    let mut radii = Vec::new();
-    for &i in candidates {
-        nbrs.clear();
-        kd.within(&points[i], cfg.fit_radius_m as f32, &mut nbrs);
-        let o = v(&points[i]);
-        local.clear();
-        local.extend(nbrs.iter().filter(|&&j| ok[j]).map(|&j| v(&points[j]) - o));
-        if let Some((c, r, res)) = fit_sphere(&local) {
-            if r >= cfg.min_radius_m && r <= cfg.max_radius_m && res <= cfg.max_residual_m {
-                let c = c + o;
-                centres.push(Point3::new(c.x as f32, c.y as f32, c.z as f32));
-                radii.push(r);
+    // One fit per candidate, independent of the others: chunks run on up to 2 threads and
+    // their votes are concatenated in candidate order (as one loop over the candidates).
+    let fit_chunk = |_: &(), k: usize, chunk: &mut [()], ab: &Abandon| {
+        let mut nbrs = Vec::new();
+        let mut local = Vec::new();
+        let mut votes = Vec::new();
+        let base = k * FIT_CHUNK;
+        for (j, &i) in candidates[base..base + chunk.len()].iter().enumerate() {
+            if j % 128 == 0 && ab.now() {
+                return None;
+            }
+            nbrs.clear();
+            kd.within(&points[i], cfg.fit_radius_m as f32, &mut nbrs);
+            let o = v(&points[i]);
+            local.clear();
+            local.extend(nbrs.iter().filter(|&&j| ok[j]).map(|&j| v(&points[j]) - o));
+            if let Some((c, r, res)) = fit_sphere_in(&local, cfg.min_radius_m, cfg.max_radius_m) {
+                if res <= cfg.max_residual_m {
+                    let c = c + o;
+                    votes.push((Point3::new(c.x as f32, c.y as f32, c.z as f32), r));
+                }
             }
         }
-    }
+        Some(votes)
+    };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
+    let mut unit = vec![(); candidates.len()];
+    let (centres, radii): (Vec<Point3<f32>>, Vec<f64>) =
+        with_pool(&mut unit, FIT_CHUNK, threads, fit_chunk, |pass| pass(()))
+            .into_iter()
+            .flatten()
+            .unzip();
     let votes = Cloud::from_points(centres.clone());
     let clusters = euclidean_clusters(
         &votes,

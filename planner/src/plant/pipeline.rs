@@ -10,7 +10,7 @@ use super::filter::{filter_mask, PlantFilterConfig};
 use super::height::plant_height_m;
 use super::occlusion::{occlusion_check, OcclusionConfig};
 use super::sea::{SeaConfig, SeaIndex};
-use super::segment::{segment_organs, SegmentConfig};
+use super::segment::{segment_organs_indexed, SegmentConfig, SegmentIndex};
 use crate::cloud::Cloud;
 use crate::outcome::{Budget, Status};
 use std::time::Instant;
@@ -210,7 +210,19 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.relevant_regions_m = occ.relevant.iter().map(|r| [r.lo_m, r.hi_m]).collect();
 
     let t = Instant::now();
-    let seg = segment_organs(&index.d1, &stem, Some(&index.weights), &seg_cfg);
+    // `index.kd` is built over `index.d1`, and `index.shapes` are its local shapes at SEA's
+    // shape radius (the segmentation's by default): reused, not recomputed.
+    let seg_index = SegmentIndex {
+        kd: &index.kd,
+        shapes: index.shapes.as_deref().map(|s| (sea_cfg.shape_radius_m, s)),
+    };
+    let seg = segment_organs_indexed(
+        &index.d1,
+        &stem,
+        Some(&index.weights),
+        &seg_cfg,
+        Some(seg_index),
+    );
     let (labels, instances) = seg.transfer(&index.map);
     match &kept {
         Some(idx) => {

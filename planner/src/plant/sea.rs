@@ -9,7 +9,7 @@
 //! the cloud's own minimum keeps SEA valid for clouds whose root sits slightly below or above 0.
 //! Heights (`h_plant`, `eta`) are measured from `z_base`.
 
-use super::shape::local_shapes;
+use super::shape::{local_shapes, LocalShape};
 use crate::cloud::Cloud;
 use crate::outcome::{Budget, BudgetMeter, FailReason, Outcome, Status};
 use crate::pca::pca;
@@ -151,6 +151,9 @@ pub struct SeaIndex {
     pub h_plant_m: f64,
     /// `P_d1` points chains may use (`None` = all; see `SeaConfig::shape_radius_m`).
     pub searchable: Option<Vec<bool>>,
+    /// Local shapes of the `P_d1` points at `cfg.shape_radius_m` (`None` when that is 0),
+    /// searched in `kd`; reused by the organ segmentation when its shape radius is the same.
+    pub shapes: Option<Vec<LocalShape>>,
     /// The config the index was built with (`d1`, `d2`, `h_SSR`).
     pub cfg: SeaConfig,
 }
@@ -204,9 +207,10 @@ impl SeaIndex {
         let low = Cloud::from_points(low_idx.iter().map(|&i| cloud.points()[i]).collect());
         let mut start_points = voxel_downsample(&low, cfg.d2_m as f32).points().to_vec();
         let kd = KdIndex::build(d1.points());
-        let searchable = (cfg.shape_radius_m > 0.0).then(|| {
-            local_shapes(d1.points(), &kd, cfg.shape_radius_m)
-                .iter()
+        let shapes =
+            (cfg.shape_radius_m > 0.0).then(|| local_shapes(d1.points(), &kd, cfg.shape_radius_m));
+        let searchable = shapes.as_ref().map(|sh| {
+            sh.iter()
                 .map(|s| s.n >= 3 && s.sigma_m[1] <= cfg.sheet_cross_m)
                 .collect::<Vec<bool>>()
         });
@@ -236,6 +240,7 @@ impl SeaIndex {
             z_base_m: z_min,
             h_plant_m: (z_max - z_min).max(0.0),
             searchable,
+            shapes,
             cfg: *cfg,
         })
     }

@@ -14,7 +14,7 @@
 use super::cluster::weighted_clusters;
 use super::fruit::{detect_fruits, Fruit, FruitConfig};
 use super::sea::to64;
-use super::shape::local_shapes;
+use super::shape::{local_shapes, LocalShape};
 use super::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
 use crate::cloud::Cloud;
 use crate::pca::pca;
@@ -219,6 +219,18 @@ impl Segmentation {
     }
 }
 
+/// Search structures over the cloud being segmented that the caller already has (the pipeline
+/// segments `P_d1`, for which [`super::sea::SeaIndex`] holds both). Results are identical to
+/// computing them afresh: the same k-d tree over the same points answers the same queries.
+#[derive(Clone, Copy, Debug)]
+pub struct SegmentIndex<'a> {
+    /// k-d tree built ([`KdIndex::build`]) over exactly the points of the segmented cloud.
+    pub kd: &'a KdIndex,
+    /// `(radius, shapes)`: [`local_shapes`] of every point of the cloud at `radius`, searched in
+    /// `kd`; used when `radius` equals `shape_radius_m` (bit for bit).
+    pub shapes: Option<(f64, &'a [LocalShape])>,
+}
+
 /// Segments `cloud` given the stem `stem` (indices into `cloud`). `weights[i]` is the number of
 /// full-resolution points point `i` stands for (`None` = 1 each).
 pub fn segment_organs(
@@ -226,6 +238,18 @@ pub fn segment_organs(
     stem: &[usize],
     weights: Option<&[u32]>,
     cfg: &SegmentConfig,
+) -> Segmentation {
+    segment_organs_indexed(cloud, stem, weights, cfg, None)
+}
+
+/// [`segment_organs`] reusing the caller's search structures over `cloud` (`None`: built here,
+/// when needed). Same result either way.
+pub fn segment_organs_indexed(
+    cloud: &Cloud,
+    stem: &[usize],
+    weights: Option<&[u32]>,
+    cfg: &SegmentConfig,
+    index: Option<SegmentIndex>,
 ) -> Segmentation {
     let n = cloud.len();
     let pts = cloud.points();
@@ -271,13 +295,22 @@ pub fn segment_organs(
             LABEL_LEAF
         };
     }
+    // The k-d tree over the whole cloud (fruit detection, shape rule): the caller's, or built
+    // once here on first use.
+    let own_kd = std::cell::OnceCell::new();
+    let cloud_kd = || -> &KdIndex {
+        match index {
+            Some(ix) => ix.kd,
+            None => own_kd.get_or_init(|| KdIndex::build(pts)),
+        }
+    };
     let mut fruits = Vec::new();
     if cfg.fruit.max_radius_m > 0.0 {
-        let kd = KdIndex::build(pts);
+        let kd = cloud_kd();
         let cand: Vec<usize> = (0..n)
             .filter(|&i| labels[i] == LABEL_LEAF || labels[i] == LABEL_PETIOLE)
             .collect();
-        for (f, members) in detect_fruits(pts, &kd, &cand, &cfg.fruit) {
+        for (f, members) in detect_fruits(pts, kd, &cand, &cfg.fruit) {
             for &i in &members {
                 labels[i] = LABEL_OTHER;
             }
@@ -299,6 +332,10 @@ pub fn segment_organs(
         } else {
             dist.clone()
         };
+        let pre_shapes = index
+            .and_then(|ix| ix.shapes)
+            .filter(|(r, sh)| r.to_bits() == cfg.shape_radius_m.to_bits() && sh.len() == n)
+            .map(|(_, sh)| sh);
         shape_petioles(
             cloud,
             weights,
@@ -307,6 +344,7 @@ pub fn segment_organs(
             (&stem_pts, &tree),
             &mut labels,
             use_axis.then_some(&axis),
+            (cloud_kd(), pre_shapes),
         );
     }
     let pet: Vec<usize> = (0..n).filter(|&i| labels[i] == LABEL_PETIOLE).collect();
@@ -522,7 +560,9 @@ fn merge_heights(mut h: Vec<f64>, sep: f64) -> Vec<f64> {
 /// The `Shape` petiole rule: relabels leaf points of thin, long, stem-attached groups as petiole.
 /// `stem_dist` is the distance a group's attachment is measured by; with `axis`
 /// (`petiole_attach_axis`) the radial direction starts at the stem axis where that is nearer
-/// than the SEA stem.
+/// than the SEA stem. `kd` is the tree over the whole cloud, `pre_shapes` its local shapes at
+/// `shape_radius_m` when the caller has them.
+#[allow(clippy::too_many_arguments)]
 fn shape_petioles(
     cloud: &Cloud,
     weights: Option<&[u32]>,
@@ -531,10 +571,17 @@ fn shape_petioles(
     (stem_pts, stem_tree): (&[nalgebra::Point3<f32>], &KdIndex),
     labels: &mut [u8],
     axis: Option<&StemAxis>,
+    (kd, pre_shapes): (&KdIndex, Option<&[LocalShape]>),
 ) {
     let pts = cloud.points();
-    let kd = KdIndex::build(pts);
-    let shapes = local_shapes(pts, &kd, cfg.shape_radius_m);
+    let own;
+    let shapes = match pre_shapes {
+        Some(s) => s,
+        None => {
+            own = local_shapes(pts, kd, cfg.shape_radius_m);
+            &own[..]
+        }
+    };
     let thin: Vec<usize> = (0..pts.len())
         .filter(|&i| labels[i] == LABEL_LEAF && shapes[i].is_thin(cfg.thin_cross_m))
         .collect();

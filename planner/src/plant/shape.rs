@@ -8,6 +8,7 @@
 //! ~ 1–3 mm); a leaf blade is a sheet, which spreads by ~`r/2` in two directions.
 
 use crate::pca::pca;
+use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::KdIndex;
 use nalgebra::{Point3, Vector3};
 
@@ -31,27 +32,55 @@ impl LocalShape {
 }
 
 /// Local PCA over the points within `radius_m` of every point of `points` (searched in `kd`,
-/// built over `points`).
+/// built over `points`). Runs on up to 2 threads ([`crate::spatial::pool`]); every point's
+/// shape depends only on its own query, so the result does not depend on the thread count.
 pub fn local_shapes(points: &[Point3<f32>], kd: &KdIndex, radius_m: f64) -> Vec<LocalShape> {
-    let mut nbrs = Vec::with_capacity(64);
-    points
-        .iter()
-        .map(|q| {
-            nbrs.clear();
-            kd.within(q, radius_m as f32, &mut nbrs);
-            let n = nbrs.len();
-            match pca(nbrs.iter().map(|&i| &points[i])).filter(|_| n >= 3) {
-                Some(p) => LocalShape {
-                    sigma_m: p.values.map(f64::sqrt),
-                    axis: p.axes[0],
-                    n,
-                },
-                None => LocalShape {
-                    sigma_m: [0.0; 3],
-                    axis: Vector3::zeros(),
-                    n,
-                },
+    let empty = LocalShape {
+        sigma_m: [0.0; 3],
+        axis: Vector3::zeros(),
+        n: 0,
+    };
+    let mut out = vec![empty; points.len()];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
+    let run = |_: &(), k: usize, chunk: &mut [LocalShape], ab: &Abandon| {
+        let mut nbrs = Vec::with_capacity(64);
+        let base = k * SHAPE_CHUNK;
+        for (j, s) in chunk.iter_mut().enumerate() {
+            if j % 256 == 0 && ab.now() {
+                return None;
             }
-        })
-        .collect()
+            *s = local_shape(points, kd, &points[base + j], radius_m, &mut nbrs);
+        }
+        Some(())
+    };
+    with_pool(&mut out, SHAPE_CHUNK, threads, run, |pass| pass(()));
+    out
+}
+
+/// Points per work chunk of [`local_shapes`].
+const SHAPE_CHUNK: usize = 4096;
+
+/// The shape of the neighbourhood of `q` (`nbrs`: scratch).
+fn local_shape(
+    points: &[Point3<f32>],
+    kd: &KdIndex,
+    q: &Point3<f32>,
+    radius_m: f64,
+    nbrs: &mut Vec<usize>,
+) -> LocalShape {
+    nbrs.clear();
+    kd.within(q, radius_m as f32, nbrs);
+    let n = nbrs.len();
+    match pca(nbrs.iter().map(|&i| &points[i])).filter(|_| n >= 3) {
+        Some(p) => LocalShape {
+            sigma_m: p.values.map(f64::sqrt),
+            axis: p.axes[0],
+            n,
+        },
+        None => LocalShape {
+            sigma_m: [0.0; 3],
+            axis: Vector3::zeros(),
+            n,
+        },
+    }
 }

@@ -18,6 +18,7 @@ use super::shape::{local_shapes, LocalShape};
 use super::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
 use crate::cloud::Cloud;
 use crate::pca::pca;
+use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::KdIndex;
 
 /// Segmentation parameters (§4).
@@ -274,15 +275,8 @@ pub fn segment_organs_indexed(
     }
     // Stem-distance pass: inner shell -> stem (both rules), shell rule -> petiole / leaf.
     let mut dist = vec![f64::INFINITY; n];
-    for i in 0..n {
-        if labels[i] == LABEL_STEM {
-            continue;
-        }
-        let p = &pts[i];
-        if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
-            continue;
-        }
-        let Some((_, d)) = tree.nearest(p) else {
+    for (i, near) in stem_distances(pts, &labels, &tree).into_iter().enumerate() {
+        let Some(d) = near else {
             continue;
         };
         let d = d as f64;
@@ -394,6 +388,38 @@ pub fn segment_organs_indexed(
         fruits,
         node_heights_m,
     }
+}
+
+/// Distance from every finite non-stem point (`labels`) to the nearest stem point (`tree`);
+/// `None` for stem and non-finite points. Fixed chunks on up to 2 threads
+/// ([`crate::spatial::pool`]); each answer is one [`KdIndex::nearest`] query.
+fn stem_distances(
+    pts: &[nalgebra::Point3<f32>],
+    labels: &[u8],
+    tree: &KdIndex,
+) -> Vec<Option<f32>> {
+    const CHUNK: usize = 8192;
+    let mut out = vec![None; pts.len()];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
+    let run = |_: &(), k: usize, chunk: &mut [Option<f32>], ab: &Abandon| {
+        let base = k * CHUNK;
+        for (j, o) in chunk.iter_mut().enumerate() {
+            if j % 1024 == 0 && ab.now() {
+                return None;
+            }
+            let (i, p) = (base + j, &pts[base + j]);
+            *o = if labels[i] == LABEL_STEM
+                || !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+            {
+                None
+            } else {
+                tree.nearest(p).map(|(_, d)| d)
+            };
+        }
+        Some(())
+    };
+    with_pool(&mut out, CHUNK, threads, run, |pass| pass(()));
+    out
 }
 
 /// Stem axis of the `Attachments` / `Organs` node rules and `petiole_attach_axis`: `(z, x, y)`

@@ -214,7 +214,10 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     // shape radius (the segmentation's by default): reused, not recomputed.
     let seg_index = SegmentIndex {
         kd: &index.kd,
-        shapes: index.shapes.as_deref().map(|s| (sea_cfg.shape_radius_m, s)),
+        shapes: index
+            .shapes
+            .as_deref()
+            .map(|s| (index.cfg.shape_radius_m, s)),
     };
     let seg = segment_organs_indexed(
         &index.d1,

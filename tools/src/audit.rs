@@ -678,41 +678,28 @@ mod tests {
     #[test]
     fn relative_gate_uses_the_canary_when_the_log_has_one() {
         let cfg = Config::default();
+        let gate = |h: &TickHistograms| {
+            let recs = [Record::TickHistograms(Box::new(h.clone()))];
+            let mut a = audit(&recs, &[], &cfg, 100, 1.25);
+            relative_timing(&mut a, 2.0);
+            a.violations
+        };
         let mut h = hists(20, 30);
         h.lateness = lateness_hist(4_000);
         // Quiet before the mission, busy during it: only the pre-mission loop -> violation.
         h.bare_sleep = Some(lateness_hist(900));
-        let mut a = audit(
-            &[Record::TickHistograms(Box::new(h.clone()))],
-            &[],
-            &cfg,
-            100,
-            1.25,
-        );
-        relative_timing(&mut a, 2.0);
-        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
-        assert!(a.violations[0].contains("bare-sleep"), "{:?}", a.violations);
+        let v = gate(&h);
+        assert_eq!(v.len(), 1, "{v:?}");
+        assert!(v[0].contains("bare-sleep"), "{v:?}");
         // The canary saw the same load as the rt thread: within 2x -> pass.
         h.bare_sleep_concurrent = Some(lateness_hist(3_000));
-        let mut a = audit(
-            &[Record::TickHistograms(Box::new(h.clone()))],
-            &[],
-            &cfg,
-            100,
-            1.25,
-        );
-        relative_timing(&mut a, 2.0);
-        assert!(a.violations.is_empty(), "{:?}", a.violations);
+        let v = gate(&h);
+        assert!(v.is_empty(), "{v:?}");
         // ... and the gate still fails a tick that is late on its own account.
         h.bare_sleep_concurrent = Some(lateness_hist(1_500));
-        let mut a = audit(&[Record::TickHistograms(Box::new(h))], &[], &cfg, 100, 1.25);
-        relative_timing(&mut a, 2.0);
-        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
-        assert!(
-            a.violations[0].contains("sleep-canary"),
-            "{:?}",
-            a.violations
-        );
+        let v = gate(&h);
+        assert_eq!(v.len(), 1, "{v:?}");
+        assert!(v[0].contains("sleep-canary"), "{v:?}");
     }
 
     #[test]

@@ -241,6 +241,7 @@ pub fn planner_settings(
         a.segment.node_min_separation_m = g.node_min_separation_m;
         a.segment.petiole_attach_axis = g.petiole_attach_axis;
         a.segment.fruit = g.fruit;
+        a.segment.neighbour_stems_xy_m = g.neighbour_stems_xy_m.clone();
     }
     let v = &p.viewpoints;
     let s1 = &cfg.stage1;

@@ -13,6 +13,7 @@ pub mod headon;
 pub mod height;
 pub mod occlusion;
 pub mod optimizer;
+pub mod ownership;
 pub mod pipeline;
 pub mod scale;
 pub mod sea;

@@ -113,6 +113,9 @@ pub struct AnalyzeReport {
     pub node_heights_m: Vec<f64>,
     pub leaves: Vec<OrganSummary>,
     pub petioles: Vec<OrganSummary>,
+    /// Leaf clusters judged to be neighbouring plants' (`SegmentConfig::neighbour_stems_xy_m`;
+    /// not in `leaves`, not counted as nodes).
+    pub neighbour_leaves: Vec<OrganSummary>,
     /// Detected fruits (not in the thesis; see `SegmentConfig::fruit`).
     pub fruits: Vec<super::fruit::Fruit>,
     pub timings_ms: Timings,
@@ -251,6 +254,7 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     };
     report.leaves = seg.leaves.iter().map(summary).collect();
     report.petioles = seg.petioles.iter().map(summary).collect();
+    report.neighbour_leaves = seg.neighbour_leaves.iter().map(summary).collect();
     report.fruits = seg.fruits.clone();
     report.timings_ms.total = ms(t_all);
     report

@@ -13,6 +13,7 @@
 
 use super::cluster::weighted_clusters;
 use super::fruit::{detect_fruits, Fruit, FruitConfig};
+use super::ownership::is_neighbours_leaf;
 use super::sea::to64;
 use super::shape::{local_shapes, LocalShape};
 use super::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
@@ -22,7 +23,7 @@ use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::KdIndex;
 
 /// Segmentation parameters (§4).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct SegmentConfig {
     /// Inner shell radius `r_pet_l` (0.015 m).
@@ -74,6 +75,13 @@ pub struct SegmentConfig {
     /// Not in the thesis: fruit detection ([`super::fruit`]); fruit points get label other
     /// instead of leaf/petiole. `fruit.max_radius_m = 0` = off (thesis).
     pub fruit: FruitConfig,
+    /// Not in the thesis ([`super::ownership`]): x/y in `{P_i}` of neighbouring plants' stems
+    /// near enough for their leaves to reach this plant's ROI (from the row layout, e.g. the
+    /// far-side slot behind this one across the platform). A leaf cluster that does not attach
+    /// to this plant's stem and that both faces and droops away from one of them is that
+    /// plant's: it keeps label leaf but gets instance 0 and counts neither as a leaf nor as a
+    /// node ([`Segmentation::neighbour_leaves`]). Empty = off (thesis).
+    pub neighbour_stems_xy_m: Vec<[f64; 2]>,
 }
 
 /// Node count of §3.12.
@@ -140,6 +148,7 @@ impl Default for SegmentConfig {
             node_min_separation_m: 0.025,
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
+            neighbour_stems_xy_m: Vec::new(),
         }
     }
 }
@@ -158,7 +167,7 @@ impl SegmentConfig {
             node_attach_m: self.node_attach_m * k,
             node_min_separation_m: self.node_min_separation_m * k,
             fruit: self.fruit.scaled(k),
-            ..*self
+            ..self.clone()
         }
     }
 }
@@ -192,6 +201,10 @@ pub struct Segmentation {
     pub leaves: Vec<OrganCluster>,
     /// Detected fruits (label other; empty unless `fruit` detection is on).
     pub fruits: Vec<Fruit>,
+    /// Leaf clusters judged to be a neighbouring plant's (`neighbour_stems_xy_m`; label leaf,
+    /// instance 0, not in `leaves` and not counted as nodes). Instances here are their ids
+    /// before they were taken out.
+    pub neighbour_leaves: Vec<OrganCluster>,
     /// Node heights (z in `{P_i}`, ascending): petiole-cluster centroids with the `Petioles`
     /// node rule, merged attachment heights with `Attachments`, with `Organs` the lowest
     /// attachment height of each node's clusters (or the lowest cluster centroid when none
@@ -265,6 +278,7 @@ pub fn segment_organs_indexed(
             petioles: Vec::new(),
             leaves: Vec::new(),
             fruits: Vec::new(),
+            neighbour_leaves: Vec::new(),
             node_heights_m: Vec::new(),
         };
     }
@@ -366,7 +380,28 @@ pub fn segment_organs_indexed(
         cl
     };
     let petioles = organs(&pet);
-    let leaves = organs(&leaf);
+    let mut leaves = organs(&leaf);
+    let mut neighbour_leaves = Vec::new();
+    if !cfg.neighbour_stems_xy_m.is_empty() {
+        let foreign = neighbours_leaves(pts, &axis, &petioles, &leaves, cfg);
+        let (theirs, ours): (Vec<_>, Vec<_>) = std::mem::take(&mut leaves)
+            .into_iter()
+            .zip(foreign)
+            .partition(|(_, f)| *f);
+        leaves = ours.into_iter().map(|(c, _)| c).collect();
+        neighbour_leaves = theirs.into_iter().map(|(c, _)| c).collect();
+        for c in &neighbour_leaves {
+            for &i in &c.indices {
+                instances[i] = 0;
+            }
+        }
+        for (k, c) in leaves.iter_mut().enumerate() {
+            c.instance = k as u32 + 1;
+            for &i in &c.indices {
+                instances[i] = c.instance;
+            }
+        }
+    }
     let node_heights_m = match cfg.node_rule {
         NodeRule::Petioles => petioles.iter().map(|c| c.centroid_m[2]).collect(),
         NodeRule::Attachments => {
@@ -386,8 +421,49 @@ pub fn segment_organs_indexed(
         petioles,
         leaves,
         fruits,
+        neighbour_leaves,
         node_heights_m,
     }
+}
+
+/// Per leaf cluster: is it a neighbouring plant's ([`super::ownership`], any of
+/// `neighbour_stems_xy_m`)? Only clusters that neither attach to the stem axis
+/// (`node_attach_m`) nor touch a petiole (within `2 tol_org`, the `Organs` node rule's link)
+/// are judged; the rest are this plant's.
+fn neighbours_leaves(
+    pts: &[nalgebra::Point3<f32>],
+    axis: &StemAxis,
+    petioles: &[OrganCluster],
+    leaves: &[OrganCluster],
+    cfg: &SegmentConfig,
+) -> Vec<bool> {
+    let pet_pts: Vec<_> = petioles
+        .iter()
+        .flat_map(|c| c.indices.iter().map(|&i| pts[i]))
+        .collect();
+    let pet_kd = (!pet_pts.is_empty()).then(|| KdIndex::build(&pet_pts));
+    let link = (2.0 * cfg.tol_org_m) as f32;
+    leaves
+        .iter()
+        .map(|c| {
+            if axis
+                .attachment(pts, &c.indices, cfg.node_attach_m)
+                .is_some()
+            {
+                return false;
+            }
+            let touches_petiole = pet_kd.as_ref().is_some_and(|kd| {
+                c.indices
+                    .iter()
+                    .any(|&i| kd.nearest(&pts[i]).is_some_and(|(_, d)| d <= link))
+            });
+            !touches_petiole
+                && cfg
+                    .neighbour_stems_xy_m
+                    .iter()
+                    .any(|&nb| is_neighbours_leaf(pts, &c.indices, |z| axis.at(z), nb))
+        })
+        .collect()
 }
 
 /// Distance from every finite non-stem point (`labels`) to the nearest stem point (`tree`);

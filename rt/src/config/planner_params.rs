@@ -264,6 +264,11 @@ pub struct SegmentationConfig {
     pub petiole_attach_axis: bool,
     /// Fruit detection by sphere voting (not in the thesis; `max_radius_m = 0` = off).
     pub fruit: FruitConfig,
+    /// x/y in `{P_i}` (m) of neighbouring stems whose leaves reach the ROI (row layout: the
+    /// far-side slot behind each plant across the platform); unattached leaf clusters that
+    /// face and droop away from one of them are that plant's and are not counted (not in the
+    /// thesis, `planner::plant::ownership`). `[]` = off.
+    pub neighbour_stems_xy_m: Vec<[f64; 2]>,
 }
 
 impl Default for SegmentationConfig {
@@ -284,6 +289,7 @@ impl Default for SegmentationConfig {
             node_min_separation_m: 0.025,
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
+            neighbour_stems_xy_m: vec![[0.0, 0.20]],
         }
     }
 }
@@ -393,6 +399,23 @@ impl PlannerConfig {
             v.range_f("petiole_min_radial", s.petiole_min_radial, 0.0, 1.0);
             v.positive_f("node_attach_m", s.node_attach_m, 2.0);
             v.range_f("node_min_separation_m", s.node_min_separation_m, 0.0, 1.0);
+            if s.neighbour_stems_xy_m.len() > 8 {
+                v.fail(
+                    "neighbour_stems_xy_m",
+                    s.neighbour_stems_xy_m.len(),
+                    "at most 8 neighbouring stems",
+                );
+            }
+            for nb in &s.neighbour_stems_xy_m {
+                v.range_arr("neighbour_stems_xy_m", nb, -2.0, 2.0);
+                if nb[0].hypot(nb[1]).is_nan() || nb[0].hypot(nb[1]) < 0.05 {
+                    v.fail(
+                        "neighbour_stems_xy_m",
+                        format!("{nb:?}"),
+                        "every stem must be at least 0.05 m from this plant's (the origin of {P_i})",
+                    );
+                }
+            }
             let f = &s.fruit;
             v.range_f("fruit.max_radius_m", f.max_radius_m, 0.0, 1.0);
             if f.max_radius_m > 0.0 {

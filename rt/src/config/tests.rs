@@ -245,3 +245,26 @@ fn check_config_summarises_a_good_file_and_rejects_a_bad_one() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn neighbour_stems_are_validated_and_can_be_switched_off() {
+    let e = err_of("[planner.segmentation]\nneighbour_stems_xy_m = [[0.0, 0.01]]\n");
+    assert!(
+        e.to_string()
+            .contains("planner.segmentation.neighbour_stems_xy_m = [0.0, 0.01]: every stem must be at least 0.05 m"),
+        "{e}"
+    );
+    let e = err_of("[planner.segmentation]\nneighbour_stems_xy_m = [[0.0, 9.0]]\n");
+    assert!(
+        e.keys()
+            .contains(&"planner.segmentation.neighbour_stems_xy_m"),
+        "{e}"
+    );
+    let off = Config::from_toml_str("[planner.segmentation]\nneighbour_stems_xy_m = []\n").unwrap();
+    assert!(off.planner.segmentation.neighbour_stems_xy_m.is_empty());
+    assert_eq!(
+        Config::default().planner.segmentation.neighbour_stems_xy_m,
+        vec![[0.0, 0.20]],
+        "the simulated row's far-side plants stand 0.20 m behind"
+    );
+}

@@ -72,6 +72,8 @@ pub struct PlantRecord {
     pub head_on_h_m: Vec<f64>,
     pub nodes: Option<usize>,
     pub leaf_count: Option<usize>,
+    /// Leaf clusters in the cloud judged to be neighbouring plants' (not counted).
+    pub neighbour_leaves: Option<usize>,
     pub leaves: Vec<Organ>,
     pub petioles: Vec<Organ>,
     pub eta_sp_stage1: Option<f64>,
@@ -160,6 +162,7 @@ pub fn build(
         head_on_h_m: Vec::new(),
         nodes: None,
         leaf_count: None,
+        neighbour_leaves: None,
         leaves: Vec::new(),
         petioles: Vec::new(),
         eta_sp_stage1: None,
@@ -199,6 +202,7 @@ pub fn build(
         rec.stem_score_final = Some(seg.stem.score);
         rec.nodes = Some(seg.nodes);
         rec.leaf_count = Some(seg.leaves.len());
+        rec.neighbour_leaves = Some(seg.neighbour_leaves.len());
         rec.leaves = seg.leaves.iter().map(|o| organ(o, w.t_b_p)).collect();
         rec.petioles = seg.petioles.iter().map(|o| organ(o, w.t_b_p)).collect();
         if ground_truth_labels {

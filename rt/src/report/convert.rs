@@ -53,6 +53,7 @@ impl PlantReport {
         r.height_m = rec.height_m;
         r.nodes = rec.nodes.map(|n| n as u32);
         r.leaf_count = rec.leaf_count.map(|n| n as u32);
+        r.neighbour_leaves = rec.neighbour_leaves.map(|n| n as u32);
         let with_b = rec.t_b_p.is_some();
         r.leaves = rec.leaves.iter().map(|o| organ(o, with_b)).collect();
         r.petioles = rec.petioles.iter().map(|o| organ(o, with_b)).collect();
@@ -173,6 +174,7 @@ impl AccuracySummary {
         let mut herr: Vec<f64> = Vec::new();
         let (mut nodes_ok, mut leaves_ok, mut eta_ok) = (0, 0, 0);
         let mut acc = Vec::new();
+        let mut node_err = Vec::new();
         for p in &with {
             let t = p.truth.as_ref().unwrap_or_else(|| unreachable!());
             if let Some(h) = p.height_m {
@@ -180,6 +182,9 @@ impl AccuracySummary {
             }
             if p.nodes == Some(t.nodes) {
                 nodes_ok += 1;
+            }
+            if let Some(k) = p.nodes {
+                node_err.push(k.abs_diff(t.nodes) as f64);
             }
             if p.leaf_count == Some(t.leaf_count) {
                 leaves_ok += 1;
@@ -201,6 +206,8 @@ impl AccuracySummary {
             median_height_error_m: median(&mut herr),
             max_height_error_m: max_err,
             nodes_exact_frac: frac(nodes_ok, n),
+            nodes_abs_error_mean: (!node_err.is_empty())
+                .then(|| node_err.iter().sum::<f64>() / node_err.len() as f64),
             leaf_count_exact_frac: frac(leaves_ok, n),
             organ_accuracy_mean: (!acc.is_empty())
                 .then(|| acc.iter().sum::<f64>() / acc.len() as f64),

@@ -105,7 +105,13 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             mm(a.median_height_error_m),
             mm(a.max_height_error_m)
         );
-        let _ = writeln!(s, "- node count exact: {}", pct(a.nodes_exact_frac));
+        let _ = writeln!(
+            s,
+            "- node count exact: {} (mean |error| {})",
+            pct(a.nodes_exact_frac),
+            a.nodes_abs_error_mean
+                .map_or("-".to_string(), |e| format!("{e:.2}"))
+        );
         let _ = writeln!(s, "- leaf count exact: {}", pct(a.leaf_count_exact_frac));
         let _ = writeln!(
             s,
@@ -146,6 +152,12 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
                 s,
                 "- Stage-1 heights per head-on view (m): {}",
                 hs.join(", ")
+            );
+        }
+        if let Some(n) = p.neighbour_leaves.filter(|&n| n > 0) {
+            let _ = writeln!(
+                s,
+                "- leaves of neighbouring plants in the cloud (not counted): {n}"
             );
         }
         if let Some(d) = p.d_adj_m {

@@ -140,6 +140,9 @@ pub struct PlantReport {
     /// Node count (petiole cluster count, the §3.12 proxy).
     pub nodes: Option<u32>,
     pub leaf_count: Option<u32>,
+    /// Leaf clusters in the cloud judged to be neighbouring plants' and not counted
+    /// (`planner.segmentation.neighbour_stems_xy_m`).
+    pub neighbour_leaves: Option<u32>,
     pub leaves: Vec<OrganReport>,
     pub petioles: Vec<OrganReport>,
     /// Stem/plant height ratio at the first occlusion check (after Stage 1).
@@ -187,6 +190,7 @@ impl PlantReport {
             height_m: None,
             nodes: None,
             leaf_count: None,
+            neighbour_leaves: None,
             leaves: Vec::new(),
             petioles: Vec::new(),
             eta_sp_stage1: None,
@@ -220,6 +224,9 @@ pub struct AccuracySummary {
     pub max_height_error_m: Option<f64>,
     /// Fraction of plants with exactly the true node count.
     pub nodes_exact_frac: Option<f64>,
+    /// Mean `|nodes - truth|` over the plants with a node count (how far off the misses are).
+    #[serde(default)]
+    pub nodes_abs_error_mean: Option<f64>,
     pub leaf_count_exact_frac: Option<f64>,
     pub organ_accuracy_mean: Option<f64>,
     /// Fraction of plants with `eta_sp_final >= eta_sp_th`.

@@ -1,0 +1,155 @@
+//! Leaf ownership against a neighbouring plant's stem (not in the thesis; extends §3.12).
+//!
+//! The thesis segmented one plant on a lab stand. In the greenhouse (§2: platforms 0.35 m wide
+//! with plant slots on *both* sides) the plant across the platform stands a string spacing
+//! behind the target (+y of `{P_i}`, the robot is on the −y side, §1), and its leaves reach into
+//! the target's box ROI. Truth-wise they are leaves, but not of this plant: counted, each is one
+//! node and one leaf too many.
+//!
+//! A leaf cluster that does not attach to the target's stem is given to the neighbour when two
+//! independent cues agree:
+//! 1. **nearest stem**: its member nearest the neighbour's stem line (vertical through
+//!    `neighbour_xy`) is nearer than its member nearest the target's stem axis — a leaf hangs on
+//!    a petiole from its own stem, so its near edge faces its owner;
+//! 2. **droop**: the blade slopes down away from its own stem (petioles rise, blades droop and
+//!    curl under their weight): the radial slope `dz/dr` of a least-squares plane through the
+//!    cluster, `r` measured outwards from the neighbour's stem, is steeper downwards than the
+//!    same slope measured outwards from the target's axis.
+//!
+//! Either cue alone misjudges leaves in the gap between the two plants (a target leaf pointing
+//! backwards ends nearer the neighbour's stem; a neighbour leaf turned sideways droops along
+//! neither direction); requiring both keeps every doubtful leaf with the target.
+
+use nalgebra::Point3;
+
+/// Whether the leaf cluster `members` (indices into `pts`, `{P_i}`) belongs to the plant whose
+/// stem is the vertical line through `neighbour_xy` (`{P_i}` x/y, metres) rather than to the
+/// plant whose stem axis passes through `own_axis(z)` at height `z`. See the module docs.
+/// Non-finite members are ignored; a cluster without a well-posed plane fit (fewer than 3
+/// points, all on one vertical line, or no horizontal spread) stays with the target.
+pub fn is_neighbours_leaf(
+    pts: &[Point3<f32>],
+    members: &[usize],
+    own_axis: impl Fn(f64) -> (f64, f64),
+    neighbour_xy: [f64; 2],
+) -> bool {
+    let [nx, ny] = neighbour_xy;
+    let (mut d_own, mut d_nb) = (f64::INFINITY, f64::INFINITY);
+    let mut n = 0.0;
+    let mut c = [0.0f64; 3];
+    for &i in members {
+        let p = pts[i];
+        let (x, y, z) = (p.x as f64, p.y as f64, p.z as f64);
+        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+            continue;
+        }
+        let (ox, oy) = own_axis(z);
+        d_own = d_own.min((x - ox).hypot(y - oy));
+        d_nb = d_nb.min((x - nx).hypot(y - ny));
+        n += 1.0;
+        c[0] += x;
+        c[1] += y;
+        c[2] += z;
+    }
+    if n < 3.0 {
+        return false;
+    }
+    let c = [c[0] / n, c[1] / n, c[2] / n];
+    if d_nb >= d_own {
+        return false;
+    }
+    // Least-squares plane z = c_z + bx (x - c_x) + by (y - c_y) (normal equations, centred).
+    let (mut sxx, mut syy, mut sxy, mut sxz, mut syz) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for &i in members {
+        let p = pts[i];
+        let (x, y, z) = (p.x as f64 - c[0], p.y as f64 - c[1], p.z as f64 - c[2]);
+        if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+            continue;
+        }
+        sxx += x * x;
+        syy += y * y;
+        sxy += x * y;
+        sxz += x * z;
+        syz += y * z;
+    }
+    let det = sxx * syy - sxy * sxy;
+    if det.is_nan() || det <= 1e-12 * (sxx + syy).powi(2) {
+        return false;
+    }
+    let bx = (syy * sxz - sxy * syz) / det;
+    let by = (sxx * syz - sxy * sxz) / det;
+    let radial_slope = |sx: f64, sy: f64| -> Option<f64> {
+        let (dx, dy) = (c[0] - sx, c[1] - sy);
+        let l = dx.hypot(dy);
+        (l > 1e-9).then(|| (bx * dx + by * dy) / l)
+    };
+    let (ox, oy) = own_axis(c[2]);
+    match (radial_slope(ox, oy), radial_slope(nx, ny)) {
+        (Some(s_own), Some(s_nb)) => s_nb < s_own,
+        _ => false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A drooping disc of points: centre `(cx, cy, cz)`, radius `r`, sloping down by `slope`
+    /// along the horizontal unit direction `(ux, uy)`.
+    fn blade(
+        cx: f64,
+        cy: f64,
+        cz: f64,
+        r: f64,
+        (ux, uy): (f64, f64),
+        slope: f64,
+    ) -> Vec<Point3<f32>> {
+        let mut v = Vec::new();
+        for i in -10..=10 {
+            for j in -10..=10 {
+                let (a, b) = (i as f64 / 10.0 * r, j as f64 / 10.0 * r);
+                if a.hypot(b) > r {
+                    continue;
+                }
+                let (x, y) = (cx + a, cy + b);
+                let t = a * ux + b * uy;
+                v.push(Point3::new(x as f32, y as f32, (cz - slope * t) as f32));
+            }
+        }
+        v
+    }
+
+    fn judge(pts: &[Point3<f32>]) -> bool {
+        let m: Vec<usize> = (0..pts.len()).collect();
+        is_neighbours_leaf(pts, &m, |_| (0.0, 0.0), [0.0, 0.2])
+    }
+
+    #[test]
+    fn a_leaf_drooping_towards_the_target_from_behind_is_the_neighbours() {
+        // Near edge 3.5 cm from the neighbour's stem, 8.5 cm from ours; droops towards -y (us).
+        assert!(judge(&blade(0.0, 0.125, 0.5, 0.04, (0.0, -1.0), 0.4)));
+    }
+
+    #[test]
+    fn a_target_leaf_pointing_backwards_stays_even_when_nearer_the_neighbour() {
+        // Same place, but drooping towards +y, away from our stem: ours (its petiole is hidden).
+        assert!(!judge(&blade(0.0, 0.125, 0.5, 0.04, (0.0, 1.0), 0.4)));
+    }
+
+    #[test]
+    fn a_leaf_nearer_the_target_stays_whatever_its_slope() {
+        assert!(!judge(&blade(0.0, 0.06, 0.5, 0.03, (0.0, -1.0), 0.4)));
+        assert!(!judge(&blade(0.1, -0.05, 0.5, 0.03, (1.0, 0.0), 0.4)));
+    }
+
+    #[test]
+    fn degenerate_clusters_stay_with_the_target() {
+        assert!(!judge(&[]));
+        let line: Vec<Point3<f32>> = (0..10)
+            .map(|k| Point3::new(0.0, 0.15, k as f32 * 0.01))
+            .collect();
+        assert!(!judge(&line));
+        let nan = vec![Point3::new(f32::NAN, 0.15, 0.5); 10];
+        assert!(!judge(&nan));
+    }
+}

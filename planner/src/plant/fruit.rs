@@ -113,11 +113,27 @@ const FIT_CHUNK: usize = 2048;
 
 /// Detects fruits among `candidates` (indices into `points`, searched in `kd` built over
 /// `points`). Returns the fruits and, per fruit, the member indices (subset of `candidates`).
+///
+/// A conservative pre-filter ([`vote_excluded`]) first skips the candidates whose fit provably
+/// cannot vote; the others are fitted exactly as without it (same neighbour query, same
+/// order, same arithmetic), so the votes, and hence the fruits, are the same.
 pub fn detect_fruits(
     points: &[Point3<f32>],
     kd: &KdIndex,
     candidates: &[usize],
     cfg: &FruitConfig,
+) -> Vec<(Fruit, Vec<usize>)> {
+    detect_fruits_with(points, kd, candidates, cfg, true)
+}
+
+/// [`detect_fruits`]; `prefilter = false` fits every candidate (the reference the pre-filter
+/// is tested against).
+fn detect_fruits_with(
+    points: &[Point3<f32>],
+    kd: &KdIndex,
+    candidates: &[usize],
+    cfg: &FruitConfig,
+    prefilter: bool,
 ) -> Vec<(Fruit, Vec<usize>)> {
     if cfg.max_radius_m <= 0.0 || candidates.is_empty() {
         return Vec::new();
@@ -126,6 +142,9 @@ pub fn detect_fruits(
     for &i in candidates {
         ok[i] = true;
     }
+    let grid = prefilter
+        .then(|| CandidateGrid::build(points, candidates, cfg.fit_radius_m))
+        .flatten();
     let v = |p: &Point3<f32>| Vector3::new(p.x as f64, p.y as f64, p.z as f64);
     // One fit per candidate, independent of the others: chunks run on up to 2 threads and
     // their votes are concatenated in candidate order (as one loop over the candidates).
@@ -137,6 +156,12 @@ pub fn detect_fruits(
         for (j, &i) in candidates[base..base + chunk.len()].iter().enumerate() {
             if j % 128 == 0 && ab.now() {
                 return None;
+            }
+            if grid
+                .as_ref()
+                .is_some_and(|g| vote_excluded(g, &points[i], cfg))
+            {
+                continue;
             }
             nbrs.clear();
             kd.within(&points[i], cfg.fit_radius_m as f32, &mut nbrs);
@@ -194,4 +219,328 @@ pub fn detect_fruits(
         ));
     }
     out
+}
+
+/// The candidates in a dense grid of cubic cells of edge slightly above the fit radius, sorted
+/// by cell (z fastest), so the fit neighbourhood of any point lies in the 3 x 3 x 3 cells around
+/// its own, as 9 contiguous runs (one per x/y column).
+struct CandidateGrid {
+    lo: [f64; 3],
+    cell_m: f64,
+    dims: [usize; 3],
+    /// Cell `c` holds points `start[c]..start[c + 1]`.
+    start: Vec<u32>,
+    /// Coordinates of the sorted points.
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    /// `fit_radius_m` as the query uses it (`f32`), squared, in `f64`.
+    r2: f64,
+}
+
+/// Largest grid of [`CandidateGrid`] (cells); a larger extent skips the pre-filter.
+const MAX_GRID_CELLS: usize = 1 << 22;
+
+impl CandidateGrid {
+    fn build(points: &[Point3<f32>], candidates: &[usize], fit_radius_m: f64) -> Option<Self> {
+        let r = fit_radius_m as f32 as f64;
+        if r.is_nan() || r <= 0.0 || candidates.is_empty() {
+            return None;
+        }
+        // 1 % above the radius: a point within `r (1 + 1e-5)` of a query is at most one cell
+        // away on every axis whatever the rounding of the cell computation.
+        let cell_m = r * 1.01;
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for &i in candidates {
+            let p = points[i];
+            for (k, x) in [p.x as f64, p.y as f64, p.z as f64].into_iter().enumerate() {
+                lo[k] = lo[k].min(x);
+                hi[k] = hi[k].max(x);
+            }
+        }
+        let mut dims = [0usize; 3];
+        for k in 0..3 {
+            let n = ((hi[k] - lo[k]) / cell_m).floor();
+            if !(n.is_finite() && n < (1u64 << 20) as f64) {
+                return None;
+            }
+            dims[k] = n as usize + 1;
+        }
+        let cells = dims[0].checked_mul(dims[1])?.checked_mul(dims[2])?;
+        if cells > MAX_GRID_CELLS {
+            return None;
+        }
+        let mut g = CandidateGrid {
+            lo,
+            cell_m,
+            dims,
+            start: vec![0; cells + 1],
+            x: vec![0.0; candidates.len()],
+            y: vec![0.0; candidates.len()],
+            z: vec![0.0; candidates.len()],
+            r2: r * r,
+        };
+        let ids: Vec<usize> = candidates
+            .iter()
+            .map(|&i| {
+                let p = &points[i];
+                let c: [usize; 3] =
+                    std::array::from_fn(|k| g.cell_of([p.x, p.y, p.z][k] as f64, k));
+                (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+            })
+            .collect();
+        for &c in &ids {
+            g.start[c + 1] += 1;
+        }
+        for c in 0..cells {
+            g.start[c + 1] += g.start[c];
+        }
+        let mut fill = g.start.clone();
+        for (&i, &c) in candidates.iter().zip(&ids) {
+            let (p, k) = (points[i], fill[c] as usize);
+            (g.x[k], g.y[k], g.z[k]) = (p.x, p.y, p.z);
+            fill[c] += 1;
+        }
+        Some(g)
+    }
+
+    /// Cell coordinate of `x` on axis `k`, clamped to the grid.
+    fn cell_of(&self, x: f64, k: usize) -> usize {
+        let c = ((x - self.lo[k]) / self.cell_m).floor();
+        (c.max(0.0) as usize).min(self.dims[k] - 1)
+    }
+}
+
+/// Whether the sphere fit of candidate `q` in [`detect_fruits`] provably produces no vote.
+///
+/// Let `L` be the candidates within `fit_radius` of `q` (coordinates `p_j` relative to `q`,
+/// `n = |L|`), and suppose the fit votes: it returned `(c, r)` with `r <= max_radius` and RMS
+/// residual `<= t` (`max_residual`). With `e_j = |p_j - c| - r`, the algebraic residual of that
+/// sphere is `|p_j - c|^2 - r^2 = e_j (2 r + e_j)`, and `|e_j| <= sqrt(n) t`, so the least-squares
+/// minimum of the algebraic fit, `m(L) = min_(c,d) sum_j (|p_j|^2 - 2 c.p_j - d)^2`, is at most
+/// `n t^2 (2 max_radius + sqrt(n) t)^2`. `m` only grows with the point set, so a lower bound of
+/// `m(S)` for any `S` within `L` above that bound (with any `n' >= n`) excludes a vote. Here `S`
+/// are the candidates surely within the radius (`d^2 <= r^2 (1 - 1e-5)`), `n'` the count within
+/// `r^2 (1 + 1e-5)`: the k-d query (f32, inclusive) returns all of `S` and no point beyond `n'`.
+/// The lower bound is `f(x) - g^T A^-1 g` for the computed solution `x` (`f` the residual sum,
+/// `A`, `b` the normal equations, `g = A x - b`), with every rounding error bounded generously
+/// (Cauchy-Schwarz bounds of the absolute sums); an ill-conditioned or failed solve excludes
+/// nothing. `q` itself is a candidate.
+fn vote_excluded(g: &CandidateGrid, q: &Point3<f32>, cfg: &FruitConfig) -> bool {
+    let o = [q.x as f64, q.y as f64, q.z as f64];
+    let (lo_band, hi_band) = (g.r2 * (1.0 - 1e-5), g.r2 * (1.0 + 1e-5));
+    let c: [usize; 3] = std::array::from_fn(|k| g.cell_of(o[k], k));
+    let (mut n_s, mut n_up) = (0usize, 0usize);
+    // Sums over S of row row^T (upper triangle), row |p|^2 and |p|^4, row = (2x, 2y, 2z, 1):
+    // the normal equations of the algebraic sphere fit.
+    let mut a = [0.0f64; 10];
+    let mut b = [0.0f64; 4];
+    let mut yy = 0.0f64;
+    let range = |c: usize, n: usize| c.saturating_sub(1)..(c + 2).min(n);
+    let z = range(c[2], g.dims[2]);
+    // Squared distances in f32 (relative error < 1e-6, far inside the 1e-5 bands), then the
+    // sums in f64 over the coordinates as the fit sees them (`p - q` of the f32 values).
+    let (qx, qy, qz) = (q.x, q.y, q.z);
+    let (lo32, hi32) = (
+        (lo_band * (1.0 - 1e-6)) as f32,
+        (hi_band * (1.0 + 1e-6)) as f32,
+    );
+    let mut near: Vec<u32> = Vec::with_capacity(1024);
+    for cx in range(c[0], g.dims[0]) {
+        for cy in range(c[1], g.dims[1]) {
+            let col = (cx * g.dims[1] + cy) * g.dims[2];
+            let run = g.start[col + z.start] as usize..g.start[col + z.end] as usize;
+            let (xs, ys, zs) = (&g.x[run.clone()], &g.y[run.clone()], &g.z[run]);
+            // Branch-free pass: the points within the outer band, compacted into `near`.
+            near.clear();
+            near.resize(xs.len(), 0);
+            let mut m = 0;
+            for k in 0..xs.len() {
+                let (dx, dy, dz) = (xs[k] - qx, ys[k] - qy, zs[k] - qz);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                near[m] = k as u32;
+                m += (d2 <= hi32) as usize;
+            }
+            n_up += m;
+            for &k in &near[..m] {
+                let k = k as usize;
+                let (dx, dy, dz) = (xs[k] - qx, ys[k] - qy, zs[k] - qz);
+                if dx * dx + dy * dy + dz * dz > lo32 {
+                    continue;
+                }
+                n_s += 1;
+                let (x, y, z) = (
+                    xs[k] as f64 - o[0],
+                    ys[k] as f64 - o[1],
+                    zs[k] as f64 - o[2],
+                );
+                let d2 = x * x + y * y + z * z;
+                let (r0, r1, r2) = (2.0 * x, 2.0 * y, 2.0 * z);
+                a[0] += r0 * r0;
+                a[1] += r0 * r1;
+                a[2] += r0 * r2;
+                a[3] += r0;
+                a[4] += r1 * r1;
+                a[5] += r1 * r2;
+                a[6] += r1;
+                a[7] += r2 * r2;
+                a[8] += r2;
+                b[0] += r0 * d2;
+                b[1] += r1 * d2;
+                b[2] += r2 * d2;
+                b[3] += d2;
+                yy += d2 * d2;
+            }
+        }
+    }
+    if n_up < 6 {
+        // The fit needs 6 points.
+        return true;
+    }
+    a[9] = n_s as f64;
+    let am = Matrix4::new(
+        a[0], a[1], a[2], a[3], a[1], a[4], a[5], a[6], a[2], a[5], a[7], a[8], a[3], a[6], a[8],
+        a[9],
+    );
+    let bv = Vector4::new(b[0], b[1], b[2], b[3]);
+    let Some(ch) = am.cholesky() else {
+        return false;
+    };
+    let x = ch.solve(&bv);
+    let inv = ch.inverse();
+    // Generous relative rounding bound for sums of n_s terms and the few operations after.
+    let eps = 64.0 * (n_s as f64 + 16.0) * f64::EPSILON;
+    let s_a: [f64; 4] = std::array::from_fn(|k| am[(k, k)].sqrt());
+    let s = yy.sqrt() + (0..4).map(|k| x[k].abs() * s_a[k]).sum::<f64>();
+    let inv_norm = inv.norm();
+    if !(inv_norm.is_finite() && am.norm() * inv_norm * eps < 1e-3) {
+        return false;
+    }
+    let f = yy - 2.0 * x.dot(&bv) + (am * x).dot(&x);
+    let gvec = am * x - bv;
+    let g2: f64 = (0..4)
+        .map(|k| (gvec[k].abs() + eps * s_a[k] * s).powi(2))
+        .sum();
+    let lower = f - eps * s * s - 2.0 * g2 * inv_norm;
+    let t = cfg.max_residual_m * (1.0 + 1e-9) + 1e-15;
+    let n = n_up as f64;
+    let bound = n * t * t * (2.0 * cfg.max_radius_m + n.sqrt() * t).powi(2);
+    lower > bound * (1.0 + 1e-9)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Timing of the pre-filter against the exact fits it saves, every `P_d1` point of the
+    /// issue-2 benchmark plant a candidate (thread CPU time, best of 8; run with
+    /// `cargo test --release -p planner --lib prefilter_timing -- --ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn prefilter_timing() {
+        let params = crate::synth::SynthPlantParams::issue2_benchmark(300_000, 0.001);
+        let plant = crate::synth::SynthPlant::generate(&params, 1);
+        let (sea, _, _) = crate::plant::pipeline::AnalyzeConfig::default().effective();
+        let idx = crate::plant::sea::SeaIndex::build(&plant.cloud, &sea).unwrap();
+        let pts = idx.d1.points();
+        let cand: Vec<usize> = (0..pts.len()).collect();
+        let cfg = FruitConfig::default();
+        let cpu_ms = || -> f64 {
+            let s = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
+            s.split_whitespace()
+                .next()
+                .and_then(|t| t.parse().ok())
+                .unwrap_or(0.0)
+                / 1e6
+        };
+        let v = |p: &Point3<f32>| Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+        let (mut t_pre, mut t_fit) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..8 {
+            let t = cpu_ms();
+            let g = CandidateGrid::build(pts, &cand, cfg.fit_radius_m).unwrap();
+            let ex = cand
+                .iter()
+                .filter(|&&i| vote_excluded(&g, &pts[i], &cfg))
+                .count();
+            t_pre = t_pre.min(cpu_ms() - t);
+            let t = cpu_ms();
+            let (mut nb, mut local, mut fits) = (Vec::new(), Vec::new(), 0);
+            for &i in &cand {
+                nb.clear();
+                idx.kd.within(&pts[i], cfg.fit_radius_m as f32, &mut nb);
+                let o = v(&pts[i]);
+                local.clear();
+                local.extend(nb.iter().map(|&j| v(&pts[j]) - o));
+                fits +=
+                    fit_sphere_in(&local, cfg.min_radius_m, cfg.max_radius_m).is_some() as usize;
+            }
+            t_fit = t_fit.min(cpu_ms() - t);
+            eprintln!(
+                "excluded {ex} of {}, fits in radius range {fits}",
+                cand.len()
+            );
+        }
+        eprintln!("thread CPU, best of 8: pre-filter {t_pre:.2} ms, exact fits {t_fit:.2} ms");
+    }
+
+    /// A noisy sphere (fruit) of radius 45 mm lying on a wavy, noisy sheet (blade): the
+    /// pre-filter changes neither the fruits nor their members, and never excludes a candidate
+    /// whose fit votes.
+    #[test]
+    fn prefilter_keeps_every_vote() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut pts = Vec::new();
+        let mut noise = |s: f32| (rng.gen::<f32>() - 0.5) * 2.0 * s;
+        // Sheet on a 5 mm grid, 0.3 x 0.3 m, gently curved.
+        for i in 0..60 {
+            for j in 0..60 {
+                let (x, y) = (i as f32 * 0.005 - 0.15, j as f32 * 0.005 - 0.15);
+                let z = 0.02 * (x * 12.0).sin() * (y * 9.0).cos();
+                pts.push(Point3::new(
+                    x + noise(0.001),
+                    y + noise(0.001),
+                    z + noise(0.001),
+                ));
+            }
+        }
+        // Sphere: upper part of a 45 mm ball centred above the sheet, points ~5 mm apart.
+        let c = Vector3::new(0.03f32, -0.02, 0.08);
+        let n = 600;
+        for k in 0..n {
+            let zc = 1.0 - 2.0 * (k as f32 + 0.5) / n as f32;
+            let ph = k as f32 * 2.399_963;
+            let rho = (1.0 - zc * zc).sqrt();
+            let u = Vector3::new(rho * ph.cos(), rho * ph.sin(), zc);
+            let p = c + u * (0.045 + noise(0.0003));
+            pts.push(Point3::from(p));
+        }
+        let kd = KdIndex::build(&pts);
+        let cand: Vec<usize> = (0..pts.len()).collect();
+        let cfg = FruitConfig::default();
+        let with = detect_fruits_with(&pts, &kd, &cand, &cfg, true);
+        let without = detect_fruits_with(&pts, &kd, &cand, &cfg, false);
+        assert_eq!(with.len(), 1, "{with:?}");
+        assert_eq!(with, without);
+        let grid = CandidateGrid::build(&pts, &cand, cfg.fit_radius_m).unwrap();
+        let v = |p: &Point3<f32>| Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+        let (mut voting, mut excluded) = (0, 0);
+        let mut nbrs = Vec::new();
+        for &i in &cand {
+            nbrs.clear();
+            kd.within(&pts[i], cfg.fit_radius_m as f32, &mut nbrs);
+            let o = v(&pts[i]);
+            let local: Vec<_> = nbrs.iter().map(|&j| v(&pts[j]) - o).collect();
+            let votes = fit_sphere_in(&local, cfg.min_radius_m, cfg.max_radius_m)
+                .is_some_and(|(_, _, res)| res <= cfg.max_residual_m);
+            let ex = vote_excluded(&grid, &pts[i], &cfg);
+            assert!(!(votes && ex), "candidate {i} votes but was excluded");
+            voting += votes as usize;
+            excluded += ex as usize;
+        }
+        assert!(voting > 100, "{voting}");
+        // The blade, away from the fruit, is excluded.
+        assert!(excluded > 3000, "{excluded} of {}", cand.len());
+    }
 }

@@ -565,27 +565,30 @@ impl NnTree {
         let cap = self.cap;
         let base = k * 3 * cap;
         let block = &self.coords[base..base + 3 * cap];
-        let m = leaf_min(block, cap, q);
+        let (m, first) = leaf_min_at(block, cap, q);
         if m <= best.0.d2 {
-            // Rare: this leaf improves (or ties) the best; its first minimum has the lowest
-            // input index within the leaf (leaves are sorted by index).
-            let (xs, rest) = block.split_at(cap);
-            let (ys, zs) = rest.split_at(cap);
-            let ids = &self.ids[k * cap..(k + 1) * cap];
-            for j in 0..cap {
-                if d2_of(xs[j], ys[j], zs[j], q) == m {
-                    let id = ids[j];
-                    if m < best.0.d2 || id < best.1 {
-                        *best = (
-                            Cand {
-                                d2: m,
-                                slot: (base + j) as u32,
-                            },
-                            id,
-                        );
-                    }
-                    break;
+            // This leaf improves (or ties) the best: its first minimum has the lowest input
+            // index within the leaf (leaves are sorted by index). `first` is that position
+            // unless no distance is below infinity (then found by a scan, if there is one).
+            let j = if m < f32::INFINITY {
+                first
+            } else {
+                let (xs, rest) = block.split_at(cap);
+                let (ys, zs) = rest.split_at(cap);
+                match (0..cap).find(|&j| d2_of(xs[j], ys[j], zs[j], q) == m) {
+                    Some(j) => j,
+                    None => return,
                 }
+            };
+            let id = self.ids[k * cap + j];
+            if m < best.0.d2 || id < best.1 {
+                *best = (
+                    Cand {
+                        d2: m,
+                        slot: (base + j) as u32,
+                    },
+                    id,
+                );
             }
         }
     }
@@ -676,8 +679,10 @@ impl NnTree {
         mut leaf: impl FnMut(usize, &mut f32),
     ) {
         let first_leaf = 1usize << self.depth;
-        // Internal nodes only, so that `nodes[i]` for `i < first_leaf` needs no bounds check.
+        // Internal nodes only (`nodes.len() == first_leaf`), so `nodes.get(i)` is the
+        // internal-node test and the bounds check in one.
         let nodes = &self.nodes[..first_leaf.min(self.nodes.len())];
+        let q4 = [q[0], q[1], q[2], 0.0];
         // At most one pending sibling per level (depth <= 28 for u32 indices), so `sp < 32`
         // and the `& 31` masks only spare the bounds checks.
         let mut sp = 0usize;
@@ -689,16 +694,18 @@ impl NnTree {
         loop {
             let mut i = cur.node as usize;
             let off = cur.off;
-            while i < first_leaf {
-                let n = nodes[i];
-                let a = n.axis as usize;
-                let diff = q[a] - n.split;
+            while let Some(&n) = nodes.get(i) {
+                // `axis < 3`: the masks only spare the bounds checks (`& 3` on the padded
+                // query, `% 3` on the offsets; measured with fewer instructions and
+                // mispredictions than `% 3` alone).
+                let a = n.axis as usize & 3;
+                let diff = q4[a] - n.split;
                 let left = i << 1;
                 let go_right = usize::from(diff >= 0.0);
                 let near = left | go_right;
                 let far = near ^ 1;
                 let mut foff = off;
-                foff[a] = diff * diff;
+                foff[a % 3] = diff * diff;
                 let b = box_d2(&foff);
                 // Branch-free push: the entry is written always and kept only if it may hold
                 // a point within the bound (the descent direction and this test are the
@@ -708,7 +715,8 @@ impl NnTree {
                     off: foff,
                     bound: b,
                 };
-                sp += usize::from(b <= r2);
+                // `sp < 32` (see above): no overflow check needed.
+                sp = sp.wrapping_add(usize::from(b <= r2));
                 i = near;
             }
             leaf(i.wrapping_sub(first_leaf), &mut r2);
@@ -739,27 +747,33 @@ fn leaf_box_lb(b: &[f32; 8], q: &[f32; 4]) -> f32 {
     g[0] + g[1] + g[2]
 }
 
-/// Minimum `f32` squared distance from `q` over one leaf block (NaN padding never wins).
+/// Minimum `f32` squared distance from `q` over one leaf block (NaN padding never wins) and
+/// the first position attaining it (meaningful when the minimum is below infinity): each lane
+/// keeps the chunk of its first minimum, branch-free, so no second pass over the leaf.
 #[inline(always)]
-fn leaf_min(block: &[f32], cap: usize, q: &[f32; 3]) -> f32 {
+fn leaf_min_at(block: &[f32], cap: usize, q: &[f32; 3]) -> (f32, usize) {
     let (xs, rest) = block.split_at(cap);
     let (ys, zs) = rest.split_at(cap);
     let mut m = [f32::INFINITY; 4];
-    for ((x4, y4), z4) in xs
+    let mut at = [0u32; 4];
+    for (c, ((x4, y4), z4)) in xs
         .chunks_exact(4)
         .zip(ys.chunks_exact(4))
         .zip(zs.chunks_exact(4))
+        .enumerate()
     {
         for l in 0..4 {
             let d = d2_of(x4[l], y4[l], z4[l], q);
-            m[l] = if d < m[l] { d } else { m[l] };
+            let lt = d < m[l];
+            m[l] = if lt { d } else { m[l] };
+            at[l] = if lt { c as u32 } else { at[l] };
         }
     }
     let a = if m[1] < m[0] { m[1] } else { m[0] };
     let b = if m[3] < m[2] { m[3] } else { m[2] };
-    if b < a {
-        b
-    } else {
-        a
-    }
+    let min = if b < a { b } else { a };
+    // Lanes not at the minimum give all ones (bitwise, no branches).
+    let j: [u32; 4] =
+        std::array::from_fn(|l| (4 * at[l] + l as u32) | (u32::from(m[l] == min).wrapping_sub(1)));
+    (min, j[0].min(j[1]).min(j[2].min(j[3])) as usize)
 }

@@ -2,6 +2,12 @@
 //!
 //! Indices returned are positions in the slice the index was built from. Radius queries are
 //! *inclusive* of the boundary in squared distance (`d^2 <= r^2`), computed in `f32`.
+//!
+//! Radius queries run on [`RadiusTree`], built on first use: the same tree as kiddo's (same
+//! construction, same leaves in the same order), searched in the same order with the same `f32`
+//! arithmetic, so they return exactly kiddo's `within_unsorted` answer in kiddo's order; they
+//! also skip leaves whose bounding box is provably out of range, and write into the caller's
+//! buffer instead of a fresh `Vec` per query.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Point3;
@@ -10,6 +16,9 @@ use nalgebra::Point3;
 pub struct KdIndex {
     tree: ImmutableKdTree<f32, 3>,
     len: usize,
+    /// The points the index was built from (for [`RadiusTree`]).
+    coords: Vec<[f32; 3]>,
+    radius: std::sync::OnceLock<RadiusTree>,
 }
 
 impl std::fmt::Debug for KdIndex {
@@ -25,6 +34,8 @@ impl KdIndex {
         KdIndex {
             tree: ImmutableKdTree::new_from_slice(&coords),
             len: points.len(),
+            coords,
+            radius: std::sync::OnceLock::new(),
         }
     }
 
@@ -84,8 +95,25 @@ impl KdIndex {
         }
     }
 
-    /// Indices of all points with `||p - q|| <= radius`, appended to `out` (unsorted).
+    /// Indices of all points with `||p - q|| <= radius`, appended to `out` (unsorted; the order
+    /// of kiddo's `within_unsorted`, see [`RadiusTree`]).
     pub fn within(&self, q: &Point3<f32>, radius: f32, out: &mut Vec<usize>) {
+        self.within_each(q, radius, |i| out.push(i));
+    }
+
+    /// [`KdIndex::within`] calling `f` with each index instead (same indices, same order).
+    pub fn within_each(&self, q: &Point3<f32>, radius: f32, mut f: impl FnMut(usize)) {
+        if self.len == 0 {
+            return;
+        }
+        let r2 = radius * radius;
+        let tree = self.radius.get_or_init(|| RadiusTree::build(&self.coords));
+        tree.within(&[q.x, q.y, q.z], r2, &mut |i: u32| f(i as usize));
+    }
+
+    /// kiddo's own radius query (the reference [`RadiusTree`] is tested against).
+    #[cfg(test)]
+    fn within_kiddo(&self, q: &Point3<f32>, radius: f32, out: &mut Vec<usize>) {
         if self.len == 0 {
             return;
         }
@@ -96,5 +124,342 @@ impl KdIndex {
         {
             out.push(nn.item as usize);
         }
+    }
+}
+
+/// Bucket size of kiddo's `ImmutableKdTree<f32, 3>` (its default `B`).
+const BUCKET: usize = 32;
+
+/// The leaves and split values of kiddo 5.3's `ImmutableKdTree<f32, u64, 3, 32>` (default
+/// layout, no `modified_van_emde_boas`), rebuilt by the same algorithm: `n.div_ceil(32)` leaves
+/// padded to a power of two; at each stem the split dimension cycles x, y, z, the pivot is
+/// `len / 2` placed by `select_nth_unstable_by_key` on kiddo's `OrderedFloat` ordering, then
+/// nudged left past equal values; leaves keep the order the selection left them in.
+///
+/// [`RadiusTree::within`] is kiddo's `nearest_n_within` recursion for an unbounded `Vec`
+/// result: closer child first, the further one when the accumulated split offset
+/// `rd + (new_off - old_off)^2` is `<= r^2`, each leaf scanned in storage order with
+/// `d = (dx^2 + dy^2) + dz^2` (`f32`, `dx = p - q`) and `d <= r^2` kept. In addition a subtree
+/// or leaf is skipped when the same expression over the gaps from `q` to its bounding box
+/// exceeds `r^2`: every gap is `<=` the member's `|p - q|` before rounding, and rounding is
+/// monotonic, so no member of a skipped node could have been kept (skipping only removes work,
+/// never changes the order of what is visited). The unit tests compare whole answers (order
+/// included) with kiddo's.
+struct RadiusTree {
+    stems: Vec<f32>,
+    max_stem_level: i32,
+    extents: Vec<(u32, u32)>,
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    items: Vec<u32>,
+    /// Bounding boxes in heap order: node `s` (root 1) of the stems, leaf `l` at
+    /// `stems.len() + l` (`[0]` unused; a single-leaf tree keeps its box at `[1]`). `lo > hi`
+    /// for an empty node.
+    boxes: Vec<([f32; 3], [f32; 3])>,
+}
+
+/// kiddo's key ordering (`ordered_float::OrderedFloat`): `a < b` iff `!(a.is_nan() | (a >= b))`.
+#[derive(Clone, Copy)]
+struct KiddoOrd(f32);
+
+impl PartialEq for KiddoOrd {
+    fn eq(&self, other: &Self) -> bool {
+        if self.0.is_nan() {
+            other.0.is_nan()
+        } else {
+            self.0 == other.0
+        }
+    }
+}
+impl Eq for KiddoOrd {}
+impl PartialOrd for KiddoOrd {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+    fn lt(&self, other: &Self) -> bool {
+        !self.ge(other)
+    }
+    fn le(&self, other: &Self) -> bool {
+        other.ge(self)
+    }
+    fn gt(&self, other: &Self) -> bool {
+        !other.ge(self)
+    }
+    fn ge(&self, other: &Self) -> bool {
+        self.0.is_nan() | (self.0 >= other.0)
+    }
+}
+impl Ord for KiddoOrd {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        if self < other {
+            std::cmp::Ordering::Less
+        } else if self > other {
+            std::cmp::Ordering::Greater
+        } else {
+            std::cmp::Ordering::Equal
+        }
+    }
+}
+
+impl RadiusTree {
+    fn build(src: &[[f32; 3]]) -> RadiusTree {
+        let n = src.len();
+        let leaf_count = n.div_ceil(BUCKET);
+        let stem_count = if leaf_count < 2 {
+            0
+        } else {
+            leaf_count.next_power_of_two()
+        };
+        let mut t = RadiusTree {
+            stems: vec![f32::INFINITY; stem_count],
+            max_stem_level: leaf_count.next_power_of_two().ilog2() as i32 - 1,
+            extents: Vec::with_capacity(stem_count.max(1)),
+            xs: Vec::with_capacity(n),
+            ys: Vec::with_capacity(n),
+            zs: Vec::with_capacity(n),
+            items: Vec::with_capacity(n),
+            boxes: Vec::new(),
+        };
+        let mut order: Vec<usize> = (0..n).collect();
+        if stem_count == 0 {
+            t.push_leaf(src, &order);
+        } else {
+            t.populate(src, &mut order, 0, 1, 0);
+        }
+        // Leaf boxes, then every stem's box as the union of its children's.
+        let empty = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        let base = stem_count.max(1);
+        t.boxes = vec![empty; base + t.extents.len()];
+        for (l, &(s, e)) in t.extents.iter().enumerate() {
+            let b = &mut t.boxes[base + l];
+            for j in s as usize..e as usize {
+                for (d, v) in [t.xs[j], t.ys[j], t.zs[j]].into_iter().enumerate() {
+                    b.0[d] = b.0[d].min(v);
+                    b.1[d] = b.1[d].max(v);
+                }
+            }
+        }
+        for k in (1..stem_count).rev() {
+            let (a, b) = (t.boxes[2 * k], t.boxes[2 * k + 1]);
+            t.boxes[k] = (
+                std::array::from_fn(|d| a.0[d].min(b.0[d])),
+                std::array::from_fn(|d| a.1[d].max(b.1[d])),
+            );
+        }
+        t
+    }
+
+    fn populate(
+        &mut self,
+        src: &[[f32; 3]],
+        idx: &mut [usize],
+        dim: usize,
+        stem: usize,
+        level: i32,
+    ) {
+        if level > self.max_stem_level {
+            self.push_leaf(src, idx);
+            return;
+        }
+        let len = idx.len();
+        let mut pivot = len >> 1;
+        if pivot < len {
+            idx.select_nth_unstable_by_key(pivot, |&i| KiddoOrd(src[i][dim]));
+            if pivot != 0 {
+                while src[idx[pivot]][dim] == src[idx[pivot - 1]][dim] && pivot > 1 {
+                    pivot -= 1;
+                }
+            }
+            self.stems[stem] = src[idx[pivot]][dim];
+        }
+        let (left, right) = idx.split_at_mut(pivot);
+        let next = (dim + 1) % 3;
+        self.populate(src, left, next, stem << 1, level + 1);
+        self.populate(src, right, next, (stem << 1) + 1, level + 1);
+    }
+
+    fn push_leaf(&mut self, src: &[[f32; 3]], idx: &[usize]) {
+        let start = self.items.len() as u32;
+        for &i in idx {
+            let p = src[i];
+            self.xs.push(p[0]);
+            self.ys.push(p[1]);
+            self.zs.push(p[2]);
+            self.items.push(i as u32);
+        }
+        self.extents.push((start, self.items.len() as u32));
+    }
+
+    /// `true` when no point of box `b` can have `(dx^2 + dy^2) + dz^2 <= r2` (module docs).
+    #[inline(always)]
+    fn box_out(b: &([f32; 3], [f32; 3]), q: &[f32; 3], r2: f32) -> bool {
+        let gap = |d: usize| {
+            let a = b.0[d] - q[d];
+            let c = q[d] - b.1[d];
+            if a > 0.0 {
+                a
+            } else if c > 0.0 {
+                c
+            } else {
+                0.0
+            }
+        };
+        let (gx, gy, gz) = (gap(0), gap(1), gap(2));
+        (gx * gx + gy * gy) + gz * gz > r2
+    }
+
+    fn within<F: FnMut(u32)>(&self, q: &[f32; 3], r2: f32, f: &mut F) {
+        let mut off = [0.0f32; 3];
+        self.recurse(q, r2, 1, 0, &mut off, 0.0, 0, 0, f);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn recurse<F: FnMut(u32)>(
+        &self,
+        q: &[f32; 3],
+        r2: f32,
+        stem: usize,
+        dim: usize,
+        off: &mut [f32; 3],
+        rd: f32,
+        level: i32,
+        leaf: usize,
+        f: &mut F,
+    ) {
+        if level > self.max_stem_level || self.stems.is_empty() {
+            self.scan_leaf(q, r2, leaf, f);
+            return;
+        }
+        if Self::box_out(&self.boxes[stem], q, r2) {
+            return;
+        }
+        let val = self.stems[stem];
+        let right = usize::from(q[dim] >= val);
+        let leaf = leaf << 1;
+        let old_off = off[dim];
+        let new_off = (q[dim] - val).abs();
+        let next = (dim + 1) % 3;
+        let closer = (stem << 1) + right;
+        let further = (stem << 1) + 1 - right;
+        self.recurse(q, r2, closer, next, off, rd, level + 1, leaf + right, f);
+        let rd = rd + (new_off - old_off) * (new_off - old_off);
+        // kiddo also requires `rd < max_dist()`, which is +inf for an unbounded result.
+        if rd <= r2 && rd < f32::INFINITY {
+            off[dim] = new_off;
+            self.recurse(
+                q,
+                r2,
+                further,
+                next,
+                off,
+                rd,
+                level + 1,
+                leaf + 1 - right,
+                f,
+            );
+            off[dim] = old_off;
+        }
+    }
+
+    #[inline]
+    fn scan_leaf<F: FnMut(u32)>(&self, q: &[f32; 3], r2: f32, leaf: usize, f: &mut F) {
+        if Self::box_out(&self.boxes[self.stems.len().max(1) + leaf], q, r2) {
+            return;
+        }
+        let (s, e) = self.extents[leaf];
+        let (s, e) = (s as usize, e as usize);
+        // Branch-free compaction in blocks of 32, in storage order.
+        let mut start = s;
+        while start < e {
+            let end = (start + BUCKET).min(e);
+            let mut buf = [0u32; BUCKET];
+            let mut k = 0;
+            for j in start..end {
+                let (dx, dy, dz) = (self.xs[j] - q[0], self.ys[j] - q[1], self.zs[j] - q[2]);
+                buf[k] = self.items[j];
+                k += usize::from((dx * dx + dy * dy) + dz * dz <= r2);
+            }
+            for &i in &buf[..k] {
+                f(i);
+            }
+            start = end;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every query's answer, order included, against kiddo's own `within_unsorted`.
+    fn check(points: &[Point3<f32>], queries: &[Point3<f32>], radii: &[f32]) -> usize {
+        let kd = KdIndex::build(points);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let mut total = 0;
+        for q in queries {
+            for &r in radii {
+                a.clear();
+                b.clear();
+                kd.within(q, r, &mut a);
+                kd.within_kiddo(q, r, &mut b);
+                assert_eq!(a, b, "query {q:?} radius {r} over {} points", points.len());
+                total += a.len();
+            }
+        }
+        total
+    }
+
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32) / (1u64 << 24) as f32
+    }
+
+    #[test]
+    fn radius_tree_matches_kiddo_on_random_and_degenerate_clouds() {
+        let mut seed = 7u64;
+        for &n in &[0usize, 1, 2, 31, 32, 33, 63, 64, 65, 100, 1000, 5000] {
+            let pts: Vec<Point3<f32>> = (0..n)
+                .map(|_| Point3::new(lcg(&mut seed), lcg(&mut seed), lcg(&mut seed)))
+                .collect();
+            let mut qs: Vec<Point3<f32>> = pts.iter().step_by(7).copied().collect();
+            qs.extend((0..50).map(|_| {
+                Point3::new(
+                    lcg(&mut seed) * 1.4 - 0.2,
+                    lcg(&mut seed) * 1.4 - 0.2,
+                    lcg(&mut seed) * 1.4 - 0.2,
+                )
+            }));
+            check(&pts, &qs, &[0.0, 0.01, 0.05, 0.2, 2.0]);
+        }
+        // Many equal coordinates (pivot nudging) and exact duplicates, boundary distances.
+        for &n in &[40usize, 500, 4000] {
+            let pts: Vec<Point3<f32>> = (0..n)
+                .map(|i| {
+                    let g = |v: f32| (v * 4.0).floor() * 0.25;
+                    let x = if i % 3 == 0 { 0.5 } else { g(lcg(&mut seed)) };
+                    Point3::new(x, g(lcg(&mut seed)), (i % 5) as f32 * 0.25)
+                })
+                .collect();
+            let qs: Vec<Point3<f32>> = pts.iter().step_by(3).copied().collect();
+            assert!(check(&pts, &qs, &[0.0, 0.25, 0.5, 0.75]) > 0);
+        }
+    }
+
+    #[test]
+    fn radius_tree_matches_kiddo_on_a_voxelised_plant() {
+        use crate::synth::{SynthPlant, SynthPlantParams};
+        let p = SynthPlant::generate(&SynthPlantParams::issue2_benchmark(60_000, 0.001), 1);
+        let d1 = crate::spatial::voxel_downsample(&p.cloud, 0.005);
+        let pts = d1.points();
+        let qs: Vec<Point3<f32>> = pts
+            .iter()
+            .step_by(3)
+            .map(|p| Point3::new(p.x + 0.001, p.y, p.z - 0.0005))
+            .chain(pts.iter().copied())
+            .collect();
+        assert!(check(pts, &qs, &[0.005, 0.011, 0.02]) > pts.len());
     }
 }

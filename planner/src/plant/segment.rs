@@ -468,7 +468,8 @@ fn neighbours_leaves(
 
 /// Distance from every finite non-stem point (`labels`) to the nearest stem point (`tree`);
 /// `None` for stem and non-finite points. Fixed chunks on up to 2 threads
-/// ([`crate::spatial::pool`]); each answer is one [`KdIndex::nearest`] query.
+/// ([`crate::spatial::pool`]); each answer is one [`KdIndex::nearest_bulk`] query (the answer of
+/// [`KdIndex::nearest`]).
 fn stem_distances(
     pts: &[nalgebra::Point3<f32>],
     labels: &[u8],
@@ -489,7 +490,7 @@ fn stem_distances(
             {
                 None
             } else {
-                tree.nearest(p).map(|(_, d)| d)
+                tree.nearest_bulk(p).map(|(_, d)| d)
             };
         }
         Some(())
@@ -599,7 +600,7 @@ fn organ_nodes(
         for (l, c) in leaves.iter().enumerate() {
             let mut best: Option<(usize, f32)> = None;
             for &i in &c.indices {
-                if let Some((j, d)) = kd.nearest(&pts[i]) {
+                if let Some((j, d)) = kd.nearest_bulk(&pts[i]) {
                     if d <= link && best.is_none_or(|b| d < b.1) {
                         best = Some((owner[j], d));
                     }

@@ -3,11 +3,11 @@
 //! Indices returned are positions in the slice the index was built from. Radius queries are
 //! *inclusive* of the boundary in squared distance (`d^2 <= r^2`), computed in `f32`.
 //!
-//! Radius queries run on [`RadiusTree`], built on first use: the same tree as kiddo's (same
-//! construction, same leaves in the same order), searched in the same order with the same `f32`
-//! arithmetic, so they return exactly kiddo's `within_unsorted` answer in kiddo's order; they
-//! also skip leaves whose bounding box is provably out of range, and write into the caller's
-//! buffer instead of a fresh `Vec` per query.
+//! Radius queries (and [`KdIndex::nearest_bulk`]) run on [`KiddoMirror`], built on first use:
+//! the same tree as kiddo's (same construction, same leaves in the same order), searched in the
+//! same order with the same `f32` arithmetic, so they return exactly kiddo's `within_unsorted`
+//! (`nearest_one`) answer, in kiddo's order; they also skip subtrees whose bounding box is
+//! provably out of range, and write into the caller's buffer instead of a fresh `Vec` per query.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::Point3;
@@ -16,9 +16,9 @@ use nalgebra::Point3;
 pub struct KdIndex {
     tree: ImmutableKdTree<f32, 3>,
     len: usize,
-    /// The points the index was built from (for [`RadiusTree`]).
+    /// The points the index was built from (for [`KiddoMirror`]).
     coords: Vec<[f32; 3]>,
-    radius: std::sync::OnceLock<RadiusTree>,
+    mirror: std::sync::OnceLock<KiddoMirror>,
 }
 
 impl std::fmt::Debug for KdIndex {
@@ -35,7 +35,7 @@ impl KdIndex {
             tree: ImmutableKdTree::new_from_slice(&coords),
             len: points.len(),
             coords,
-            radius: std::sync::OnceLock::new(),
+            mirror: std::sync::OnceLock::new(),
         }
     }
 
@@ -96,7 +96,7 @@ impl KdIndex {
     }
 
     /// Indices of all points with `||p - q|| <= radius`, appended to `out` (unsorted; the order
-    /// of kiddo's `within_unsorted`, see [`RadiusTree`]).
+    /// of kiddo's `within_unsorted`, see [`KiddoMirror`]).
     pub fn within(&self, q: &Point3<f32>, radius: f32, out: &mut Vec<usize>) {
         self.within_each(q, radius, |i| out.push(i));
     }
@@ -107,11 +107,27 @@ impl KdIndex {
             return;
         }
         let r2 = radius * radius;
-        let tree = self.radius.get_or_init(|| RadiusTree::build(&self.coords));
-        tree.within(&[q.x, q.y, q.z], r2, &mut |i: u32| f(i as usize));
+        self.mirror()
+            .within(&[q.x, q.y, q.z], r2, &mut |i: u32| f(i as usize));
     }
 
-    /// kiddo's own radius query (the reference [`RadiusTree`] is tested against).
+    /// The [`KiddoMirror`] of the tree, built on first use.
+    fn mirror(&self) -> &KiddoMirror {
+        self.mirror.get_or_init(|| KiddoMirror::build(&self.coords))
+    }
+
+    /// [`KdIndex::nearest`], the same answer bit for bit (index and distance), searched in the
+    /// [`KiddoMirror`] (built on the first call, about the cost of the index itself), which
+    /// skips subtrees that cannot hold a nearer point: for many queries on one index.
+    pub fn nearest_bulk(&self, q: &Point3<f32>) -> Option<(usize, f32)> {
+        if self.len == 0 {
+            return None;
+        }
+        let (i, d2) = self.mirror().nearest(&[q.x, q.y, q.z]);
+        Some((i as usize, d2.sqrt()))
+    }
+
+    /// kiddo's own radius query (the reference [`KiddoMirror`] is tested against).
     #[cfg(test)]
     fn within_kiddo(&self, q: &Point3<f32>, radius: f32, out: &mut Vec<usize>) {
         if self.len == 0 {
@@ -136,7 +152,7 @@ const BUCKET: usize = 32;
 /// `len / 2` placed by `select_nth_unstable_by_key` on kiddo's `OrderedFloat` ordering, then
 /// nudged left past equal values; leaves keep the order the selection left them in.
 ///
-/// [`RadiusTree::within`] is kiddo's `nearest_n_within` recursion for an unbounded `Vec`
+/// [`KiddoMirror::within`] is kiddo's `nearest_n_within` recursion for an unbounded `Vec`
 /// result: closer child first, the further one when the accumulated split offset
 /// `rd + (new_off - old_off)^2` is `<= r^2`, each leaf scanned in storage order with
 /// `d = (dx^2 + dy^2) + dz^2` (`f32`, `dx = p - q`) and `d <= r^2` kept. In addition a subtree
@@ -145,7 +161,7 @@ const BUCKET: usize = 32;
 /// monotonic, so no member of a skipped node could have been kept (skipping only removes work,
 /// never changes the order of what is visited). The unit tests compare whole answers (order
 /// included) with kiddo's.
-struct RadiusTree {
+struct KiddoMirror {
     stems: Vec<f32>,
     max_stem_level: i32,
     extents: Vec<(u32, u32)>,
@@ -202,8 +218,8 @@ impl Ord for KiddoOrd {
     }
 }
 
-impl RadiusTree {
-    fn build(src: &[[f32; 3]]) -> RadiusTree {
+impl KiddoMirror {
+    fn build(src: &[[f32; 3]]) -> KiddoMirror {
         let n = src.len();
         let leaf_count = n.div_ceil(BUCKET);
         let stem_count = if leaf_count < 2 {
@@ -211,7 +227,7 @@ impl RadiusTree {
         } else {
             leaf_count.next_power_of_two()
         };
-        let mut t = RadiusTree {
+        let mut t = KiddoMirror {
             stems: vec![f32::INFINITY; stem_count],
             max_stem_level: leaf_count.next_power_of_two().ilog2() as i32 - 1,
             extents: Vec::with_capacity(stem_count.max(1)),
@@ -307,6 +323,68 @@ impl RadiusTree {
         };
         let (gx, gy, gz) = (gap(0), gap(1), gap(2));
         (gx * gx + gy * gy) + gz * gz > r2
+    }
+
+    /// kiddo's `nearest_one`: `(item, squared distance)`, `(0, f32::MAX)` when no point is
+    /// nearer than `f32::MAX`. Closer child first, the further one when the accumulated offset
+    /// is `<=` the best distance so far; leaves in storage order, a point replacing the best
+    /// when strictly nearer (kiddo's first minimum per 32-chunk, then strict `<`, is the same
+    /// choice). A subtree whose box bound exceeds the best distance holds no strictly nearer
+    /// point, so skipping it changes nothing.
+    fn nearest(&self, q: &[f32; 3]) -> (u32, f32) {
+        let mut best = (0u32, f32::MAX);
+        if self.stems.is_empty() {
+            self.leaf_nearest(q, 0, &mut best);
+        } else {
+            let mut off = [0.0f32; 3];
+            self.nearest_recurse(q, 1, 0, &mut best, &mut off, 0.0);
+        }
+        best
+    }
+
+    fn nearest_recurse(
+        &self,
+        q: &[f32; 3],
+        stem: usize,
+        dim: usize,
+        best: &mut (u32, f32),
+        off: &mut [f32; 3],
+        rd: f32,
+    ) {
+        if stem >= self.stems.len() {
+            self.leaf_nearest(q, stem - self.stems.len(), best);
+            return;
+        }
+        if Self::box_out(&self.boxes[stem], q, best.1) {
+            return;
+        }
+        let val = self.stems[stem];
+        let right = usize::from(q[dim] >= val);
+        let old_off = off[dim];
+        let new_off = (q[dim] - val).abs();
+        let next = (dim + 1) % 3;
+        self.nearest_recurse(q, (stem << 1) + right, next, best, off, rd);
+        let rd = rd + (new_off - old_off) * (new_off - old_off);
+        if rd <= best.1 {
+            off[dim] = new_off;
+            self.nearest_recurse(q, (stem << 1) + 1 - right, next, best, off, rd);
+            off[dim] = old_off;
+        }
+    }
+
+    #[inline]
+    fn leaf_nearest(&self, q: &[f32; 3], leaf: usize, best: &mut (u32, f32)) {
+        if Self::box_out(&self.boxes[self.stems.len().max(1) + leaf], q, best.1) {
+            return;
+        }
+        let (s, e) = self.extents[leaf];
+        for j in s as usize..e as usize {
+            let (dx, dy, dz) = (self.xs[j] - q[0], self.ys[j] - q[1], self.zs[j] - q[2]);
+            let d = (dx * dx + dy * dy) + dz * dz;
+            if d < best.1 {
+                *best = (self.items[j], d);
+            }
+        }
     }
 
     fn within<F: FnMut(u32)>(&self, q: &[f32; 3], r2: f32, f: &mut F) {
@@ -406,6 +484,11 @@ mod tests {
                 assert_eq!(a, b, "query {q:?} radius {r} over {} points", points.len());
                 total += a.len();
             }
+            let (m, k) = (kd.nearest_bulk(q), kd.nearest(q));
+            assert_eq!(
+                m.map(|(i, d)| (i, d.to_bits())),
+                k.map(|(i, d)| (i, d.to_bits()))
+            );
         }
         total
     }
@@ -418,7 +501,7 @@ mod tests {
     }
 
     #[test]
-    fn radius_tree_matches_kiddo_on_random_and_degenerate_clouds() {
+    fn mirror_matches_kiddo_on_random_and_degenerate_clouds() {
         let mut seed = 7u64;
         for &n in &[0usize, 1, 2, 31, 32, 33, 63, 64, 65, 100, 1000, 5000] {
             let pts: Vec<Point3<f32>> = (0..n)
@@ -449,7 +532,7 @@ mod tests {
     }
 
     #[test]
-    fn radius_tree_matches_kiddo_on_a_voxelised_plant() {
+    fn mirror_matches_kiddo_on_a_voxelised_plant() {
         use crate::synth::{SynthPlant, SynthPlantParams};
         let p = SynthPlant::generate(&SynthPlantParams::issue2_benchmark(60_000, 0.001), 1);
         let d1 = crate::spatial::voxel_downsample(&p.cloud, 0.005);

@@ -13,7 +13,8 @@ use super::shape::{local_shapes, LocalShape};
 use crate::cloud::Cloud;
 use crate::outcome::{Budget, BudgetMeter, FailReason, Outcome, Status};
 use crate::pca::pca;
-use crate::spatial::{voxel_downsample, voxel_downsample_with_map, KdIndex};
+use crate::spatial::voxel::voxel_downsample_counted;
+use crate::spatial::{voxel_downsample, KdIndex};
 use nalgebra::{Point3, Vector3};
 
 /// SEA parameters (§4). Lengths in metres, angles in degrees.
@@ -171,15 +172,9 @@ impl std::fmt::Debug for SeaIndex {
 impl SeaIndex {
     /// Step A. Fails on an empty (or all non-finite) cloud.
     pub fn build(cloud: &Cloud, cfg: &SeaConfig) -> Result<SeaIndex, FailReason> {
-        let (d1, map) = voxel_downsample_with_map(cloud, cfg.d1_m as f32);
+        let (d1, map, weights) = voxel_downsample_counted(cloud, cfg.d1_m as f32);
         if d1.is_empty() {
             return Err(FailReason::EmptyInput);
-        }
-        let mut weights = vec![0u32; d1.len()];
-        for &m in &map {
-            if m != u32::MAX {
-                weights[m as usize] += 1;
-            }
         }
         let (lo, hi) = d1.bounds().ok_or(FailReason::EmptyInput)?;
         // Bounds of P and P_d1 differ by < d1; use the exact input extremes.

@@ -35,11 +35,19 @@ struct Acc {
 /// centroid has no single organ). Also returns, for each input point, the output voxel it fell
 /// into (`u32::MAX` for skipped points). Panics if `leaf_m` is not positive (programming error).
 pub fn voxel_downsample_with_map(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>) {
+    let (d, map, _) = downsample(cloud, leaf_m, true);
+    (d, map)
+}
+
+/// [`voxel_downsample_with_map`] (the same cloud and map) plus the number of input points in
+/// every output voxel.
+pub fn voxel_downsample_counted(cloud: &Cloud, leaf_m: f32) -> (Cloud, Vec<u32>, Vec<u32>) {
     downsample(cloud, leaf_m, true)
 }
 
-/// Both entry points; `with_map == false` leaves the map empty (and skips its cost).
-fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>) {
+/// All entry points; `with_map == false` leaves the map empty (and skips its cost). Also
+/// returns the points per output voxel.
+fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>, Vec<u32>) {
     assert!(leaf_m > 0.0, "voxel leaf must be positive");
     let leaf = leaf_m as f64;
     let pts = cloud.points();
@@ -72,7 +80,7 @@ fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>) {
 
 /// Downsampling with keys from `key`; `None` as soon as `key` fails for a point. The map is
 /// left empty unless `with_map`.
-fn downsample_by<K, F>(cloud: &Cloud, with_map: bool, key: F) -> Option<(Cloud, Vec<u32>)>
+fn downsample_by<K, F>(cloud: &Cloud, with_map: bool, key: F) -> Option<(Cloud, Vec<u32>, Vec<u32>)>
 where
     K: Copy + Ord + std::hash::Hash + Eq,
     F: Fn(&Point3<f32>) -> Option<K>,
@@ -131,6 +139,7 @@ where
         instance: false,
     });
     out.reserve(accs.len());
+    let counts: Vec<u32> = order.iter().map(|&s| accs[s as usize].n).collect();
     for &s in &order {
         let a = accs[s as usize];
         let nf = a.n as f64;
@@ -148,7 +157,7 @@ where
             *m = rank[*m as usize];
         }
     }
-    Some((out, slot_of))
+    Some((out, slot_of, counts))
 }
 
 /// Downsamples `cloud` to voxel centroids of size `leaf_m` (see [`voxel_downsample_with_map`]).
@@ -176,5 +185,6 @@ mod tests {
         assert!((d.points()[1] - Point3::new(0.2, 0.2, 0.2)).norm() < 1e-6);
         assert_eq!(map, vec![1, 1, 0, u32::MAX]);
         assert_eq!(voxel_downsample(&c, 1.0), d);
+        assert_eq!(voxel_downsample_counted(&c, 1.0), (d, map, vec![1, 2]));
     }
 }

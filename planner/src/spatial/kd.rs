@@ -146,6 +146,9 @@ impl KdIndex {
 /// Bucket size of kiddo's `ImmutableKdTree<f32, 3>` (its default `B`).
 const BUCKET: usize = 32;
 
+/// [`KiddoMirror`] leaves are stored padded to a multiple of this many points.
+const LANES: usize = 8;
+
 /// The leaves and split values of kiddo 5.3's `ImmutableKdTree<f32, u64, 3, 32>` (default
 /// layout, no `modified_van_emde_boas`), rebuilt by the same algorithm: `n.div_ceil(32)` leaves
 /// padded to a power of two; at each stem the split dimension cycles x, y, z, the pivot is
@@ -305,6 +308,13 @@ impl KiddoMirror {
             self.items.push(i as u32);
         }
         self.extents.push((start, self.items.len() as u32));
+        // Pad to whole lanes for `scan_leaf`: NaN is never `<= r2` (nor `<` a best distance).
+        while self.items.len() % LANES != 0 {
+            self.xs.push(f32::NAN);
+            self.ys.push(f32::NAN);
+            self.zs.push(f32::NAN);
+            self.items.push(u32::MAX);
+        }
     }
 
     /// `true` when no point of box `b` can have `(dx^2 + dy^2) + dz^2 <= r2` (module docs).
@@ -446,22 +456,24 @@ impl KiddoMirror {
             return;
         }
         let (s, e) = self.extents[leaf];
-        let (s, e) = (s as usize, e as usize);
-        // Branch-free compaction in blocks of 32, in storage order.
-        let mut start = s;
-        while start < e {
-            let end = (start + BUCKET).min(e);
-            let mut buf = [0u32; BUCKET];
-            let mut k = 0;
-            for j in start..end {
-                let (dx, dy, dz) = (self.xs[j] - q[0], self.ys[j] - q[1], self.zs[j] - q[2]);
-                buf[k] = self.items[j];
-                k += usize::from((dx * dx + dy * dy) + dz * dz <= r2);
+        let s = s as usize;
+        // The leaf and its NaN padding, in storage order, `LANES` points at a time.
+        let e = s + (e as usize - s).div_ceil(LANES) * LANES;
+        let xs = self.xs[s..e].chunks_exact(LANES);
+        let ys = self.ys[s..e].chunks_exact(LANES);
+        let zs = self.zs[s..e].chunks_exact(LANES);
+        let items = self.items[s..e].chunks_exact(LANES);
+        for (((cx, cy), cz), ci) in xs.zip(ys).zip(zs).zip(items) {
+            let mut keep = [false; LANES];
+            for t in 0..LANES {
+                let (dx, dy, dz) = (cx[t] - q[0], cy[t] - q[1], cz[t] - q[2]);
+                keep[t] = (dx * dx + dy * dy) + dz * dz <= r2;
             }
-            for &i in &buf[..k] {
-                f(i);
+            for t in 0..LANES {
+                if keep[t] {
+                    f(ci[t]);
+                }
             }
-            start = end;
         }
     }
 }

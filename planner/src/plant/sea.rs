@@ -13,6 +13,7 @@ use super::shape::{local_shapes, LocalShape};
 use crate::cloud::Cloud;
 use crate::outcome::{Budget, BudgetMeter, FailReason, Outcome, Status};
 use crate::pca::pca;
+use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::voxel::voxel_downsample_counted;
 use crate::spatial::{voxel_downsample, KdIndex};
 use nalgebra::{Point3, Vector3};
@@ -354,62 +355,41 @@ impl StemExtractor {
         d_adj_m: f64,
         meter: &mut BudgetMeter,
     ) -> StemResult {
-        let cfg = &self.cfg;
-        let pts = index.d1.points();
-        let mut nbrs = Vec::with_capacity(256);
-        let mut stamp = vec![0u32; pts.len()];
-        let mut candidates = Vec::with_capacity(index.start_points.len());
-        let max_steps = ((index.h_plant_m / 1e-4).ceil() as usize).max(1) + 1;
-        for (m, s) in index.start_points.iter().enumerate() {
-            if !meter.charge(1) {
-                break;
-            }
-            // Step C: greedy upward chain.
-            let mut chain = Vec::new();
-            let mut c = to64(s);
-            for _ in 0..max_steps {
-                nbrs.clear();
-                index.kd.within(&to32(&c), d_adj_m as f32, &mut nbrs);
-                let mut best: Option<usize> = None;
-                let mut best_g = 0.0;
-                for &j in &nbrs {
-                    if index.searchable.as_ref().is_some_and(|s| !s[j]) {
-                        continue;
-                    }
-                    let g = cfg.gain(&c, &to64(&pts[j]));
-                    if g < cfg.g_th || g <= 0.0 {
-                        continue;
-                    }
-                    if g > best_g || (g == best_g && best.is_some_and(|b| j < b)) {
-                        best_g = g;
-                        best = Some(j);
-                    }
+        // Chains are independent: they run on up to 2 threads ([`crate::spatial::pool`]) in
+        // batches of `CHAIN_BATCH`, each chain charged to `meter` in start-point order before
+        // its batch runs (a quanta budget stops at the same chain as one chain at a time; a
+        // duration budget is checked once per chain before its batch, so it can overrun by
+        // one batch).
+        let n = index.start_points.len();
+        let mut slots: Vec<Option<StemCandidate>> = vec![None; n];
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
+        let mut ran = 0;
+        let mut stopped = false;
+        while ran < n && !stopped {
+            let lo = ran;
+            while ran < n && ran - lo < CHAIN_BATCH {
+                if !meter.charge(1) {
+                    stopped = true;
+                    break;
                 }
-                match best {
-                    Some(j) => {
-                        chain.push(j);
-                        c = to64(&pts[j]);
+                ran += 1;
+            }
+            let run = |_: &(), k: usize, chunk: &mut [Option<StemCandidate>], ab: &Abandon| {
+                let mut nbrs = Vec::with_capacity(256);
+                for (j, slot) in chunk.iter_mut().enumerate() {
+                    if ab.now() {
+                        return None;
                     }
-                    None => break,
+                    let m = lo + k * CHAIN_CHUNK + j;
+                    *slot = Some(self.chain(index, m, d_adj_m, &mut nbrs));
                 }
-            }
-            // Step D: densification against P_d1.
-            let mut chain_pts = Vec::with_capacity(chain.len() + 1);
-            chain_pts.push(*s);
-            chain_pts.extend(chain.iter().map(|&j| pts[j]));
-            let gen = m as u32 + 1;
-            let mut dense = densify_stamped(
-                &chain_pts, pts, &index.kd, cfg.d_ip_m, &mut stamp, gen, &mut nbrs,
-            );
-            for &j in &chain {
-                if stamp[j] != gen {
-                    stamp[j] = gen;
-                    dense.push(j);
-                }
-            }
-            dense.sort_unstable();
-            candidates.push(score_candidate(index, s, chain, dense));
+                Some(())
+            };
+            with_pool(&mut slots[lo..ran], CHAIN_CHUNK, threads, run, |pass| {
+                pass(())
+            });
         }
+        let candidates: Vec<StemCandidate> = slots.into_iter().take(ran).flatten().collect();
         let any_on_axis = candidates.iter().any(|c| c.dense.len() >= 2 && !c.off_axis);
         let best = candidates
             .iter()
@@ -429,6 +409,66 @@ impl StemExtractor {
         }
     }
 }
+
+impl StemExtractor {
+    /// Steps C–E for start point `m` at `d_adj_m` (`nbrs`: scratch).
+    fn chain(
+        &self,
+        index: &SeaIndex,
+        m: usize,
+        d_adj_m: f64,
+        nbrs: &mut Vec<usize>,
+    ) -> StemCandidate {
+        let cfg = &self.cfg;
+        let pts = index.d1.points();
+        let s = &index.start_points[m];
+        let max_steps = ((index.h_plant_m / 1e-4).ceil() as usize).max(1) + 1;
+        // Step C: greedy upward chain.
+        let mut chain = Vec::new();
+        let mut c = to64(s);
+        for _ in 0..max_steps {
+            nbrs.clear();
+            index.kd.within(&to32(&c), d_adj_m as f32, nbrs);
+            let mut best: Option<usize> = None;
+            let mut best_g = 0.0;
+            for &j in nbrs.iter() {
+                if index.searchable.as_ref().is_some_and(|s| !s[j]) {
+                    continue;
+                }
+                let g = cfg.gain(&c, &to64(&pts[j]));
+                if g < cfg.g_th || g <= 0.0 {
+                    continue;
+                }
+                if g > best_g || (g == best_g && best.is_some_and(|b| j < b)) {
+                    best_g = g;
+                    best = Some(j);
+                }
+            }
+            match best {
+                Some(j) => {
+                    chain.push(j);
+                    c = to64(&pts[j]);
+                }
+                None => break,
+            }
+        }
+        // Step D: densification against P_d1 (every hit, then sorted and deduplicated: the
+        // same set as the stamped pass of `densify`).
+        let mut chain_pts = Vec::with_capacity(chain.len() + 1);
+        chain_pts.push(*s);
+        chain_pts.extend(chain.iter().map(|&j| pts[j]));
+        let mut dense = densify_stamped(&chain_pts, pts, &index.kd, cfg.d_ip_m, None, nbrs);
+        dense.extend_from_slice(&chain);
+        dense.sort_unstable();
+        dense.dedup();
+        score_candidate(index, s, chain, dense)
+    }
+}
+
+/// Start points per work chunk of [`StemExtractor::extract_metered`].
+const CHAIN_CHUNK: usize = 4;
+/// Chains charged to the budget, then run, at a time.
+const CHAIN_BATCH: usize = 128;
 
 fn empty_result(d_adj_m: f64, h: f64, z: f64) -> StemResult {
     StemResult {
@@ -499,18 +539,19 @@ pub fn densify(
 ) -> Vec<usize> {
     let mut stamp = vec![0u32; cloud.len()];
     let mut nbrs = Vec::new();
-    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, &mut stamp, 1, &mut nbrs);
+    let mut v = densify_stamped(chain_pts, cloud, kd, d_ip_m, Some(&mut stamp), &mut nbrs);
     v.sort_unstable();
     v
 }
 
+/// The points within `d_ip` of a segment, in discovery order: each once with `stamp` (`0` =
+/// not yet found; found points are set to 1), else once per segment that reaches it.
 fn densify_stamped(
     chain_pts: &[Point3<f32>],
     cloud: &[Point3<f32>],
     kd: &KdIndex,
     d_ip_m: f64,
-    stamp: &mut [u32],
-    gen: u32,
+    mut stamp: Option<&mut [u32]>,
     nbrs: &mut Vec<usize>,
 ) -> Vec<usize> {
     let mut dense = Vec::new();
@@ -524,7 +565,7 @@ fn densify_stamped(
         nbrs.clear();
         kd.within(&to32(&mid), (len2.sqrt() * 0.5 + d_ip_m) as f32, nbrs);
         for &q in nbrs.iter() {
-            if stamp[q] == gen {
+            if stamp.as_ref().is_some_and(|st| st[q] != 0) {
                 continue;
             }
             let qp = to64(&cloud[q]);
@@ -534,7 +575,9 @@ fn densify_stamped(
                 0.0
             };
             if (qp - (a + ab * t)).norm_squared() < d2 {
-                stamp[q] = gen;
+                if let Some(st) = stamp.as_deref_mut() {
+                    st[q] = 1;
+                }
                 dense.push(q);
             }
         }
@@ -637,5 +680,28 @@ mod tests {
         let o = Point3::origin();
         assert_eq!(c.gain(&o, &Point3::new(0.01, 0.0, 0.0)), 0.0, "not upward");
         assert_eq!(c.gain(&o, &o), 0.0);
+    }
+
+    /// Chains run in parallel batches; a quanta budget still stops after the same chains: the
+    /// first `k` candidates of the unlimited run, whatever the batch boundaries.
+    #[test]
+    fn quanta_budget_keeps_the_first_chains() {
+        use crate::synth::{SynthPlant, SynthPlantParams};
+        let p = SynthPlant::generate(&SynthPlantParams::issue2_benchmark(60_000, 0.001), 1);
+        let ex = StemExtractor::default();
+        let index = SeaIndex::build(&p.cloud, &ex.cfg).unwrap();
+        let n = index.start_points.len();
+        assert!(n > CHAIN_BATCH + 2, "{n} start points");
+        let all = ex.extract(&index, Budget::UNLIMITED);
+        assert_eq!(all.result.candidates.len(), n);
+        assert_eq!(all.quanta_used, n as u64);
+        for k in [0, 1, 5, CHAIN_BATCH, CHAIN_BATCH + 1, n - 1] {
+            let part = ex.extract(&index, Budget::quanta(k as u64));
+            assert_eq!(part.status, Status::BudgetExhausted);
+            assert_eq!(part.quanta_used, k as u64 + 1);
+            assert_eq!(part.result.candidates[..], all.result.candidates[..k]);
+        }
+        let exact = ex.extract(&index, Budget::quanta(n as u64));
+        assert_eq!(exact.result, all.result);
     }
 }

@@ -14,7 +14,9 @@ use nalgebra::Point3;
 
 /// Nearest-neighbour and radius search over a fixed point set.
 pub struct KdIndex {
-    tree: ImmutableKdTree<f32, 3>,
+    /// kiddo's tree, built on the first query that needs it (an index used only for radius
+    /// queries and [`KdIndex::nearest_bulk`] never builds it).
+    tree: std::sync::OnceLock<ImmutableKdTree<f32, 3>>,
     len: usize,
     /// The points the index was built from (for [`KiddoMirror`]).
     coords: Vec<[f32; 3]>,
@@ -28,11 +30,12 @@ impl std::fmt::Debug for KdIndex {
 }
 
 impl KdIndex {
-    /// Builds the index. Non-finite points must be removed by the caller first.
+    /// Builds the index (copies the points; the search trees are built on first use).
+    /// Non-finite points must be removed by the caller first.
     pub fn build(points: &[Point3<f32>]) -> Self {
         let coords: Vec<[f32; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
         KdIndex {
-            tree: ImmutableKdTree::new_from_slice(&coords),
+            tree: std::sync::OnceLock::new(),
             len: points.len(),
             coords,
             mirror: std::sync::OnceLock::new(),
@@ -51,7 +54,9 @@ impl KdIndex {
         if self.len == 0 {
             return None;
         }
-        let nn = self.tree.nearest_one::<SquaredEuclidean>(&[q.x, q.y, q.z]);
+        let nn = self
+            .tree()
+            .nearest_one::<SquaredEuclidean>(&[q.x, q.y, q.z]);
         Some((nn.item as usize, nn.distance.sqrt()))
     }
 
@@ -63,7 +68,7 @@ impl KdIndex {
             return None;
         }
         let two = std::num::NonZero::new(2).expect("2 is non-zero");
-        let nn = self.tree.nearest_n::<SquaredEuclidean>(q, two);
+        let nn = self.tree().nearest_n::<SquaredEuclidean>(q, two);
         let first = (nn[0].item as u32, nn[0].distance);
         let second = nn
             .get(1)
@@ -76,7 +81,7 @@ impl KdIndex {
         if self.len == 0 {
             return None;
         }
-        let nn = self.tree.nearest_one::<SquaredEuclidean>(q);
+        let nn = self.tree().nearest_one::<SquaredEuclidean>(q);
         Some((nn.item as u32, nn.distance))
     }
 
@@ -90,7 +95,10 @@ impl KdIndex {
         if self.len == 0 {
             return;
         }
-        for nn in self.tree.nearest_n::<SquaredEuclidean>(&[q.x, q.y, q.z], k) {
+        for nn in self
+            .tree()
+            .nearest_n::<SquaredEuclidean>(&[q.x, q.y, q.z], k)
+        {
             out.push((nn.item as usize, nn.distance.sqrt()));
         }
     }
@@ -109,6 +117,12 @@ impl KdIndex {
         let r2 = radius * radius;
         self.mirror()
             .within(&[q.x, q.y, q.z], r2, &mut |i: u32| f(i as usize));
+    }
+
+    /// kiddo's tree, built on first use.
+    fn tree(&self) -> &ImmutableKdTree<f32, 3> {
+        self.tree
+            .get_or_init(|| ImmutableKdTree::new_from_slice(&self.coords))
     }
 
     /// The [`KiddoMirror`] of the tree, built on first use.
@@ -135,7 +149,7 @@ impl KdIndex {
         }
         let r2 = radius * radius;
         for nn in self
-            .tree
+            .tree()
             .within_unsorted::<SquaredEuclidean>(&[q.x, q.y, q.z], r2)
         {
             out.push(nn.item as usize);

@@ -715,7 +715,7 @@ fn shape_petioles(
             let touching = c
                 .iter()
                 .filter(|&&i| {
-                    skd.nearest(&pts[i])
+                    skd.nearest_bulk(&pts[i])
                         .is_some_and(|(_, d)| d as f64 <= cfg.tol_org_m)
                 })
                 .count();
@@ -739,7 +739,7 @@ fn shape_petioles(
             Some(ax) => {
                 let q = to64(&pts[closest]);
                 let (x, y) = ax.at(q.z);
-                let sp = stem_tree.nearest(&pts[closest]);
+                let sp = stem_tree.nearest_bulk(&pts[closest]);
                 match sp {
                     Some((s, d)) if (d as f64) <= stem_dist[closest] + 1e-9 => {
                         Some(to64(&stem_pts[s]))
@@ -748,7 +748,7 @@ fn shape_petioles(
                 }
             }
             None => stem_tree
-                .nearest(&pts[closest])
+                .nearest_bulk(&pts[closest])
                 .map(|(s, _)| to64(&stem_pts[s])),
         };
         let radial = anchor.map_or(0.0, |s| {

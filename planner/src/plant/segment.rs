@@ -468,7 +468,8 @@ fn neighbours_leaves(
 
 /// Distance from every finite non-stem point (`labels`) to the nearest stem point (`tree`);
 /// `None` for stem and non-finite points. Fixed chunks on up to 2 threads
-/// ([`crate::spatial::pool`]); each answer is one [`KdIndex::nearest`] query.
+/// ([`crate::spatial::pool`]); each answer is one [`KdIndex::nearest_bulk`] query (the answer of
+/// [`KdIndex::nearest`]).
 fn stem_distances(
     pts: &[nalgebra::Point3<f32>],
     labels: &[u8],
@@ -489,7 +490,7 @@ fn stem_distances(
             {
                 None
             } else {
-                tree.nearest(p).map(|(_, d)| d)
+                tree.nearest_bulk(p).map(|(_, d)| d)
             };
         }
         Some(())
@@ -599,7 +600,7 @@ fn organ_nodes(
         for (l, c) in leaves.iter().enumerate() {
             let mut best: Option<(usize, f32)> = None;
             for &i in &c.indices {
-                if let Some((j, d)) = kd.nearest(&pts[i]) {
+                if let Some((j, d)) = kd.nearest_bulk(&pts[i]) {
                     if d <= link && best.is_none_or(|b| d < b.1) {
                         best = Some((owner[j], d));
                     }
@@ -714,7 +715,7 @@ fn shape_petioles(
             let touching = c
                 .iter()
                 .filter(|&&i| {
-                    skd.nearest(&pts[i])
+                    skd.nearest_bulk(&pts[i])
                         .is_some_and(|(_, d)| d as f64 <= cfg.tol_org_m)
                 })
                 .count();
@@ -738,7 +739,7 @@ fn shape_petioles(
             Some(ax) => {
                 let q = to64(&pts[closest]);
                 let (x, y) = ax.at(q.z);
-                let sp = stem_tree.nearest(&pts[closest]);
+                let sp = stem_tree.nearest_bulk(&pts[closest]);
                 match sp {
                     Some((s, d)) if (d as f64) <= stem_dist[closest] + 1e-9 => {
                         Some(to64(&stem_pts[s]))
@@ -747,7 +748,7 @@ fn shape_petioles(
                 }
             }
             None => stem_tree
-                .nearest(&pts[closest])
+                .nearest_bulk(&pts[closest])
                 .map(|(s, _)| to64(&stem_pts[s])),
         };
         let radial = anchor.map_or(0.0, |s| {

@@ -382,8 +382,12 @@ pub fn segment_organs_indexed(
     let petioles = organs(&pet);
     let mut leaves = organs(&leaf);
     let mut neighbour_leaves = Vec::new();
+    // One tree over the petiole points for both users of "a leaf touching a petiole".
+    let pet_index = (!cfg.neighbour_stems_xy_m.is_empty() || cfg.node_rule == NodeRule::Organs)
+        .then(|| PetioleIndex::build(pts, &petioles))
+        .flatten();
     if !cfg.neighbour_stems_xy_m.is_empty() {
-        let foreign = neighbours_leaves(pts, &axis, &petioles, &leaves, cfg);
+        let foreign = neighbours_leaves(pts, &axis, pet_index.as_ref(), &leaves, cfg);
         let (theirs, ours): (Vec<_>, Vec<_>) = std::mem::take(&mut leaves)
             .into_iter()
             .zip(foreign)
@@ -412,7 +416,7 @@ pub fn segment_organs_indexed(
                 .collect();
             merge_heights(heights, cfg.node_min_separation_m)
         }
-        NodeRule::Organs => organ_nodes(pts, &axis, &petioles, &leaves, cfg),
+        NodeRule::Organs => organ_nodes(pts, &axis, &petioles, pet_index.as_ref(), &leaves, cfg),
     };
     Segmentation {
         labels,
@@ -433,15 +437,10 @@ pub fn segment_organs_indexed(
 fn neighbours_leaves(
     pts: &[nalgebra::Point3<f32>],
     axis: &StemAxis,
-    petioles: &[OrganCluster],
+    pet_index: Option<&PetioleIndex>,
     leaves: &[OrganCluster],
     cfg: &SegmentConfig,
 ) -> Vec<bool> {
-    let pet_pts: Vec<_> = petioles
-        .iter()
-        .flat_map(|c| c.indices.iter().map(|&i| pts[i]))
-        .collect();
-    let pet_kd = (!pet_pts.is_empty()).then(|| KdIndex::build(&pet_pts));
     let link = (2.0 * cfg.tol_org_m) as f32;
     leaves
         .iter()
@@ -452,10 +451,10 @@ fn neighbours_leaves(
             {
                 return false;
             }
-            let touches_petiole = pet_kd.as_ref().is_some_and(|kd| {
+            let touches_petiole = pet_index.is_some_and(|ix| {
                 c.indices
                     .iter()
-                    .any(|&i| kd.nearest(&pts[i]).is_some_and(|(_, d)| d <= link))
+                    .any(|&i| ix.nearest(&pts[i]).is_some_and(|(_, d)| d <= link))
             });
             !touches_petiole
                 && cfg
@@ -568,11 +567,41 @@ impl StemAxis {
     }
 }
 
+/// k-d tree over the points of all petiole clusters, answering "nearest petiole point":
+/// `(petiole cluster index, distance)`.
+struct PetioleIndex {
+    kd: KdIndex,
+    owner: Vec<usize>,
+}
+
+impl PetioleIndex {
+    /// `None` when there are no petiole points.
+    fn build(pts: &[nalgebra::Point3<f32>], petioles: &[OrganCluster]) -> Option<PetioleIndex> {
+        let mut pp = Vec::new();
+        let mut owner = Vec::new();
+        for (k, c) in petioles.iter().enumerate() {
+            for &i in &c.indices {
+                pp.push(pts[i]);
+                owner.push(k);
+            }
+        }
+        (!pp.is_empty()).then(|| PetioleIndex {
+            kd: KdIndex::build(&pp),
+            owner,
+        })
+    }
+
+    fn nearest(&self, p: &nalgebra::Point3<f32>) -> Option<(usize, f32)> {
+        self.kd.nearest_bulk(p).map(|(j, d)| (self.owner[j], d))
+    }
+}
+
 /// The `Organs` node rule: connected groups of petiole and leaf clusters, node heights.
 fn organ_nodes(
     pts: &[nalgebra::Point3<f32>],
     axis: &StemAxis,
     petioles: &[OrganCluster],
+    pet_index: Option<&PetioleIndex>,
     leaves: &[OrganCluster],
     cfg: &SegmentConfig,
 ) -> Vec<f64> {
@@ -587,22 +616,13 @@ fn organ_nodes(
         i
     }
     let link = (2.0 * cfg.tol_org_m) as f32;
-    if !petioles.is_empty() {
-        let mut pp = Vec::new();
-        let mut owner = Vec::new();
-        for (k, c) in petioles.iter().enumerate() {
-            for &i in &c.indices {
-                pp.push(pts[i]);
-                owner.push(k);
-            }
-        }
-        let kd = KdIndex::build(&pp);
+    if let Some(ix) = pet_index {
         for (l, c) in leaves.iter().enumerate() {
             let mut best: Option<(usize, f32)> = None;
             for &i in &c.indices {
-                if let Some((j, d)) = kd.nearest_bulk(&pts[i]) {
+                if let Some((k, d)) = ix.nearest(&pts[i]) {
                     if d <= link && best.is_none_or(|b| d < b.1) {
-                        best = Some((owner[j], d));
+                        best = Some((k, d));
                     }
                 }
             }

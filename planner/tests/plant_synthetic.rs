@@ -660,3 +660,121 @@ fn node_count_exact_with_petioles_missing() {
         }
     }
 }
+
+/// Issue 6 (§3.12 extension, `SegmentConfig::axis_stem_m`): on the 1.5 m issue-2 benchmark
+/// plant SEA's accepted stem covers under half of the stem (chains stop where leaves and
+/// petioles crowd it); the left-out stretches used to become "leaf" clusters and extra nodes.
+/// Points near the axis fitted to the SEA stem whose neighbourhood is an upright tube are stem:
+/// recall then reaches the stem almost everywhere, precision stays, and so does every leaf.
+#[test]
+fn axis_stem_recovers_the_stem_sea_left_out() {
+    let p = SynthPlant::generate(&SynthPlantParams::issue2_benchmark(100_000, 0.001), 1);
+    let truth = p.cloud.labels().unwrap();
+    let score = |labels: &[u8]| {
+        let (mut tp, mut fp, mut fn_) = (0usize, 0usize, 0usize);
+        for (&pr, &t) in labels.iter().zip(truth) {
+            match (pr == LABEL_STEM, t == LABEL_STEM) {
+                (true, true) => tp += 1,
+                (true, false) => fp += 1,
+                (false, true) => fn_ += 1,
+                _ => {}
+            }
+        }
+        let acc =
+            labels.iter().zip(truth).filter(|(a, b)| a == b).count() as f64 / truth.len() as f64;
+        (
+            tp as f64 / (tp + fn_) as f64,
+            tp as f64 / (tp + fp).max(1) as f64,
+            acc,
+        )
+    };
+    let mut off = AnalyzeConfig::default();
+    off.segment.axis_stem_m = 0.0;
+    let before = analyze(&p.cloud, &off);
+    let after = analyze(&p.cloud, &AnalyzeConfig::default());
+    let (r0, p0, a0) = score(&before.labels);
+    let (r1, p1, a1) = score(&after.labels);
+    println!(
+        "stem recall {r0:.3} -> {r1:.3}, precision {p0:.3} -> {p1:.3}, accuracy {a0:.4} -> {a1:.4}, nodes {} -> {} of {}, leaves {} -> {}",
+        before.nodes,
+        after.nodes,
+        p.truth.nodes.len(),
+        before.leaves.len(),
+        after.leaves.len()
+    );
+    assert!(
+        r0 < 0.8,
+        "SEA alone already finds the stem ({r0}): the test shows nothing"
+    );
+    assert!(r1 >= 0.95, "stem recall with the axis rule {r1}");
+    assert!(p1 >= 0.9, "stem precision with the axis rule {p1}");
+    assert!(a1 > a0 + 0.03, "accuracy {a0} -> {a1}");
+    // No leaf point turned stem: the rule takes tubes, not blades.
+    let leaf_lost = after
+        .labels
+        .iter()
+        .zip(truth)
+        .filter(|(&a, &t)| t == LABEL_LEAF && a == LABEL_STEM)
+        .count();
+    assert!(
+        leaf_lost * 200 < truth.iter().filter(|&&t| t == LABEL_LEAF).count(),
+        "{leaf_lost} leaf points labelled stem"
+    );
+    let n_true = p.truth.nodes.len() as i64;
+    assert!(
+        (after.nodes as i64 - n_true).abs() < (before.nodes as i64 - n_true).abs(),
+        "node count {} -> {} of {n_true}",
+        before.nodes,
+        after.nodes
+    );
+}
+
+/// Issue 6 (`SegmentConfig::node_join_m`): a leaf blade cut in two by a hidden strip (here an
+/// 11 mm band across it removed, more than `tol_org`) gives a second leaf cluster that touches
+/// no petiole and does not reach the stem; it joins its node instead of counting as one.
+#[test]
+fn a_blade_cut_in_two_is_one_node() {
+    use planner::plant::NodeRule;
+    for seed in [21, 22] {
+        let p = plant(60_000, seed);
+        let n_true = p.truth.nodes.len();
+        let labels = p.cloud.labels().unwrap();
+        let inst = p.cloud.instances().unwrap();
+        let pts = p.cloud.points();
+        // Cut the blades of nodes 1 and 3 (instance = node + 1) across their middle: radial
+        // distance from the stem axis (x = y = 0) within 5.5 mm of the blade's median.
+        let mut cut = vec![false; p.cloud.len()];
+        for node in [1usize, 3] {
+            let members: Vec<usize> = (0..p.cloud.len())
+                .filter(|&i| labels[i] == LABEL_LEAF && inst[i] == node as u32 + 1)
+                .collect();
+            let r = |i: usize| (pts[i].x as f64).hypot(pts[i].y as f64);
+            let mut rs: Vec<f64> = members.iter().map(|&i| r(i)).collect();
+            rs.sort_by(f64::total_cmp);
+            let mid = rs[rs.len() / 2];
+            for &i in &members {
+                cut[i] = (r(i) - mid).abs() <= 0.0055;
+            }
+        }
+        let keep: Vec<usize> = (0..p.cloud.len()).filter(|&i| !cut[i]).collect();
+        let cloud = p.cloud.select(&keep);
+        let mut off = AnalyzeConfig::default();
+        off.segment.node_join_m = 0.0;
+        let split = analyze(&cloud, &off);
+        let rep = analyze(&cloud, &AnalyzeConfig::default());
+        println!(
+            "seed {seed}: nodes {} (join off {}) of {n_true}, leaves {} (join off {})",
+            rep.nodes,
+            split.nodes,
+            rep.leaves.len(),
+            split.leaves.len()
+        );
+        assert_eq!(AnalyzeConfig::default().segment.node_rule, NodeRule::Organs);
+        assert!(
+            split.nodes > n_true,
+            "without the join the cut blades count twice: {} of {n_true}",
+            split.nodes
+        );
+        assert_eq!(rep.nodes, n_true, "node count exact");
+    }
+}

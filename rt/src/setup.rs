@@ -242,6 +242,10 @@ pub fn planner_settings(
         a.segment.petiole_attach_axis = g.petiole_attach_axis;
         a.segment.fruit = g.fruit;
         a.segment.neighbour_stems_xy_m = g.neighbour_stems_xy_m.clone();
+        a.segment.axis_stem_m = g.axis_stem_m;
+        a.segment.axis_stem_max_cross_m = g.axis_stem_max_cross_m;
+        a.segment.axis_stem_min_vertical = g.axis_stem_min_vertical;
+        a.segment.node_join_m = g.node_join_m;
     }
     let v = &p.viewpoints;
     let s1 = &cfg.stage1;

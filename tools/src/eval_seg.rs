@@ -66,6 +66,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let leaf_instances = cloud
         .instances()
         .map(|ti| leaf_instance_agreement(&truth, ti, &rep.labels, &rep.instances));
+    let node_truth = cloud
+        .instances()
+        .map(|ti| node_agreement(&truth, ti, &rep.labels, &rep.instances, &rep.node_organs));
     let out = serde_json::json!({
         "cloud": a.cloud.display().to_string(),
         "points": total,
@@ -78,6 +81,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "node_heights_m": rep.node_heights_m.iter().map(|z| (z * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
         "leaves": rep.leaves.len(),
         "leaf_instances": leaf_instances,
+        "node_truth": node_truth,
         "status": rep.status,
         "ms": rep.timings_ms.total,
     });
@@ -138,5 +142,122 @@ fn leaf_instance_agreement(
         "true_leaves_unmatched": t_total.len() - parts.len(),
         "predicted_leaves_merging": covers.values().filter(|&&k| k > 1).count(),
         "parts_per_true_leaf": parts.values().collect::<Vec<_>>(),
+    })
+}
+
+/// The plant the cloud is of: the owner of most true stem points (sim instance ids are
+/// `(plant + 1) * 1000 + organ`, `hal::sim::PointTruth::instance_id`).
+fn own_plant(truth_label: &[u8], truth_inst: &[u32]) -> Option<u32> {
+    let mut stem_owner: std::collections::BTreeMap<u32, u64> = Default::default();
+    for (l, t) in truth_label.iter().zip(truth_inst) {
+        if *l == LABEL_STEM && *t != 0 {
+            *stem_owner.entry(t / 1000).or_default() += 1;
+        }
+    }
+    stem_owner.iter().max_by_key(|e| *e.1).map(|e| *e.0)
+}
+
+/// How the predicted nodes (`node_organs`: petiole / leaf instances per node) cover the true
+/// nodes (truth `instance` column: a node is an organ id of the own plant with petiole or leaf
+/// points in the cloud). Each predicted cluster goes to the true organ holding most of its
+/// points; a predicted node is `foreign` when all its clusters are other plants' (or no
+/// organ's), `merging` when it holds more than one own node; a true node is `split` over more
+/// than one predicted node, `missed` when in none.
+fn node_agreement(
+    truth_label: &[u8],
+    truth_inst: &[u32],
+    pred_label: &[u8],
+    pred_inst: &[u32],
+    nodes: &[planner::plant::segment::NodeOrgans],
+) -> serde_json::Value {
+    use std::collections::{BTreeMap, BTreeSet};
+    let own = own_plant(truth_label, truth_inst);
+    // (pred label, pred instance) -> true instance -> points
+    let mut votes: BTreeMap<(u8, u32), BTreeMap<u32, u64>> = BTreeMap::new();
+    let mut true_nodes: BTreeMap<u32, u64> = BTreeMap::new();
+    for i in 0..truth_label.len().min(pred_label.len()) {
+        let t = truth_inst[i];
+        let organ_point = matches!(truth_label[i], LABEL_PETIOLE | LABEL_LEAF) && t != 0;
+        if organ_point && own == Some(t / 1000) {
+            *true_nodes.entry(t).or_default() += 1;
+        }
+        if matches!(pred_label[i], LABEL_PETIOLE | LABEL_LEAF) && pred_inst[i] != 0 {
+            let key = if organ_point { t } else { 0 };
+            *votes
+                .entry((pred_label[i], pred_inst[i]))
+                .or_default()
+                .entry(key)
+                .or_default() += 1;
+        }
+    }
+    let owner = |key: (u8, u32)| -> u32 {
+        votes
+            .get(&key)
+            .and_then(|m| m.iter().max_by_key(|e| *e.1).map(|e| *e.0))
+            .unwrap_or(0)
+    };
+    let mut covered: BTreeMap<u32, u32> = BTreeMap::new();
+    let (mut foreign, mut merging) = (0, 0);
+    let mut per_node = Vec::new();
+    for n in nodes {
+        let members: BTreeSet<u32> = n
+            .petioles
+            .iter()
+            .map(|&k| owner((LABEL_PETIOLE, k)))
+            .chain(n.leaves.iter().map(|&k| owner((LABEL_LEAF, k))))
+            .collect();
+        let mine: Vec<u32> = members
+            .iter()
+            .copied()
+            .filter(|t| *t != 0 && own == Some(t / 1000))
+            .collect();
+        if mine.is_empty() {
+            foreign += 1;
+        }
+        if mine.len() > 1 {
+            merging += 1;
+        }
+        for t in &mine {
+            *covered.entry(*t).or_default() += 1;
+        }
+        let name = |t: u32| {
+            if t != 0 && own == Some(t / 1000) {
+                format!("{}", t % 1000)
+            } else {
+                format!("x{t}")
+            }
+        };
+        // Every member cluster: its true organs holding >= 20 % of its points.
+        let detail = |key: (u8, u32)| -> String {
+            let m = &votes[&key];
+            let total: u64 = m.values().sum();
+            let parts: Vec<String> = m
+                .iter()
+                .filter(|e| *e.1 * 5 >= total)
+                .map(|(t, k)| format!("{}:{}", name(*t), k))
+                .collect();
+            format!(
+                "{}{}[{}]",
+                if key.0 == LABEL_PETIOLE { "P" } else { "L" },
+                key.1,
+                parts.join(",")
+            )
+        };
+        per_node.push(serde_json::json!({
+            "z_m": (n.height_m * 1000.0).round() / 1000.0,
+            "clusters": n.petioles.iter().map(|&k| detail((LABEL_PETIOLE, k)))
+                .chain(n.leaves.iter().map(|&k| detail((LABEL_LEAF, k)))).collect::<Vec<_>>(),
+            "true": members.iter().map(|&t| name(t)).collect::<Vec<_>>(),
+        }));
+    }
+    serde_json::json!({
+        "true_nodes_seen": true_nodes.len(),
+        "true_node_points": true_nodes.iter().map(|(t, n)| (format!("{}", t % 1000), *n)).collect::<BTreeMap<_, _>>(),
+        "predicted": nodes.len(),
+        "foreign": foreign,
+        "merging": merging,
+        "split": covered.values().filter(|&&k| k > 1).count(),
+        "missed": true_nodes.keys().filter(|t| !covered.contains_key(t)).map(|t| t % 1000).collect::<Vec<_>>(),
+        "nodes": per_node,
     })
 }

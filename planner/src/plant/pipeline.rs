@@ -111,6 +111,8 @@ pub struct AnalyzeReport {
     pub nodes: usize,
     /// Node heights in `{P_i}` ([`super::segment::Segmentation::node_heights_m`]).
     pub node_heights_m: Vec<f64>,
+    /// Organ clusters per node ([`super::segment::Segmentation::node_organs`]).
+    pub node_organs: Vec<super::segment::NodeOrgans>,
     pub leaves: Vec<OrganSummary>,
     pub petioles: Vec<OrganSummary>,
     /// Leaf clusters judged to be neighbouring plants' (`SegmentConfig::neighbour_stems_xy_m`;
@@ -246,6 +248,7 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.stem.points = seg.stem_points;
     report.nodes = seg.nodes();
     report.node_heights_m = seg.node_heights_m.clone();
+    report.node_organs = seg.node_organs.clone();
     let summary = |c: &super::segment::OrganCluster| OrganSummary {
         instance: c.instance,
         points: c.points,
@@ -417,20 +420,22 @@ mod tests {
     /// The issue-2 benchmark plant (`phenotool bench segment --plant issue2`, and the criterion
     /// bench's variant with a stem gap) segments exactly as before the issue-3 speed-ups. The
     /// expected fingerprints were printed by this test run against the code before those
-    /// changes (commit d479767).
+    /// changes (commit d479767), and re-taken when the segmentation's answers changed on
+    /// purpose: the axis-stem recovery and the floating-leaf join (`SegmentConfig::axis_stem_m`,
+    /// `node_join_m`; stem recall on this plant 0.45 -> 0.99, 21 nodes of 20 instead of 12).
     #[test]
     fn issue2_benchmark_plant_results_are_unchanged() {
         let plants = [
             (
                 SynthPlantParams::issue2_benchmark(300_000, 0.001),
-                0x3878_65ee_29dd_dc91u64,
+                0x746a_edbe_fb0e_991au64,
             ),
             (
                 SynthPlantParams {
                     stem_gap_m: Some((0.30, 0.36)),
                     ..SynthPlantParams::issue2_benchmark(300_000, 0.001)
                 },
-                0x3374_ef44_ec28_52d8,
+                0x240a_7ebd_f376_4485,
             ),
         ];
         let mut got = Vec::new();

@@ -82,6 +82,26 @@ pub struct SegmentConfig {
     /// plant's: it keeps label leaf but gets instance 0 and counts neither as a leaf nor as a
     /// node ([`Segmentation::neighbour_leaves`]). Empty = off (thesis).
     pub neighbour_stems_xy_m: Vec<[f64; 2]>,
+    /// Not in the thesis: stem stretches SEA left out (hidden in one view, found too short, or
+    /// below its lowest start point) are recovered from the stem axis fitted to the SEA stem
+    /// ([`NodeRule`] docs: per-height medians, from the root, held vertical above the top):
+    /// a point within this horizontal distance of the axis whose neighbourhood
+    /// (`shape_radius_m`) is a vertical tube ([`Self::axis_stem_max_cross_m`],
+    /// [`Self::axis_stem_min_vertical`]) is stem, as if SEA had found it. Left out, such a
+    /// stretch becomes a "leaf" cluster and an extra node. 0 = off (thesis). (0.015 m = `r_pet_l`,
+    /// the distance within which a point next to an extracted stem is stem.)
+    pub axis_stem_m: f64,
+    /// ... and not a sheet: `sqrt(lambda_2)` of its neighbourhood at most this (0.004 m; a stem of
+    /// radius 4–6 mm seen all round spreads ~3.5 mm across, a blade patch ~5 mm).
+    pub axis_stem_max_cross_m: f64,
+    /// ... and upright: `|z|` of its neighbourhood's main axis at least this (0.8, ~37 deg from
+    /// vertical; petiole bases radiate sideways).
+    pub axis_stem_min_vertical: f64,
+    /// `Organs` rule, not in the thesis: a leaf cluster that neither touches a petiole nor
+    /// attaches to the stem joins the node of the nearest petiole / attached cluster within
+    /// this distance (0.02 m, the leaf–petiole link `2 tol_org`): it is a piece of that node's blade (split by a fold or a hidden
+    /// strip) or a neighbour's leaf lying on ours, not a node of its own. 0 = off.
+    pub node_join_m: f64,
 }
 
 /// Node count of §3.12.
@@ -149,6 +169,10 @@ impl Default for SegmentConfig {
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
             neighbour_stems_xy_m: Vec::new(),
+            axis_stem_m: 0.015,
+            axis_stem_max_cross_m: 0.004,
+            axis_stem_min_vertical: 0.8,
+            node_join_m: 0.02,
         }
     }
 }
@@ -166,6 +190,9 @@ impl SegmentConfig {
             petiole_attach_m: self.petiole_attach_m * k,
             node_attach_m: self.node_attach_m * k,
             node_min_separation_m: self.node_min_separation_m * k,
+            axis_stem_m: self.axis_stem_m * k,
+            axis_stem_max_cross_m: self.axis_stem_max_cross_m * k,
+            node_join_m: self.node_join_m * k,
             fruit: self.fruit.scaled(k),
             ..self.clone()
         }
@@ -210,6 +237,18 @@ pub struct Segmentation {
     /// attachment height of each node's clusters (or the lowest cluster centroid when none
     /// attaches).
     pub node_heights_m: Vec<f64>,
+    /// With the `Organs` node rule: the organ clusters of each node, in the order of
+    /// `node_heights_m` (empty with the other rules).
+    pub node_organs: Vec<NodeOrgans>,
+}
+
+/// The organ clusters one node of the `Organs` node rule groups (instances of
+/// [`Segmentation::petioles`] / [`Segmentation::leaves`]).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct NodeOrgans {
+    pub height_m: f64,
+    pub petioles: Vec<u32>,
+    pub leaves: Vec<u32>,
 }
 
 impl Segmentation {
@@ -280,8 +319,37 @@ pub fn segment_organs_indexed(
             fruits: Vec::new(),
             neighbour_leaves: Vec::new(),
             node_heights_m: Vec::new(),
+            node_organs: Vec::new(),
         };
     }
+    // The k-d tree over the whole cloud (fruit detection, shape rule, axis stem): the caller's,
+    // or built once here on first use.
+    let own_kd = std::cell::OnceCell::new();
+    let cloud_kd = || -> &KdIndex {
+        match index {
+            Some(ix) => ix.kd,
+            None => own_kd.get_or_init(|| KdIndex::build(pts)),
+        }
+    };
+    let pre_shapes = index
+        .and_then(|ix| ix.shapes)
+        .filter(|(r, sh)| r.to_bits() == cfg.shape_radius_m.to_bits() && sh.len() == n)
+        .map(|(_, sh)| sh);
+    let recovered = if cfg.axis_stem_m > 0.0 {
+        axis_stem_points(pts, stem, cloud_kd, pre_shapes, cfg)
+    } else {
+        Vec::new()
+    };
+    let stem: Vec<usize> = if recovered.is_empty() {
+        stem.to_vec()
+    } else {
+        let mut all = stem.to_vec();
+        all.extend_from_slice(&recovered);
+        all.sort_unstable();
+        all.dedup();
+        all
+    };
+    let stem = &stem[..];
     let stem_pts: Vec<_> = stem.iter().map(|&i| pts[i]).collect();
     let tree = KdIndex::build(&stem_pts);
     for &i in stem {
@@ -303,15 +371,6 @@ pub fn segment_organs_indexed(
             LABEL_LEAF
         };
     }
-    // The k-d tree over the whole cloud (fruit detection, shape rule): the caller's, or built
-    // once here on first use.
-    let own_kd = std::cell::OnceCell::new();
-    let cloud_kd = || -> &KdIndex {
-        match index {
-            Some(ix) => ix.kd,
-            None => own_kd.get_or_init(|| KdIndex::build(pts)),
-        }
-    };
     let mut fruits = Vec::new();
     if cfg.fruit.max_radius_m > 0.0 {
         let kd = cloud_kd();
@@ -340,10 +399,6 @@ pub fn segment_organs_indexed(
         } else {
             dist.clone()
         };
-        let pre_shapes = index
-            .and_then(|ix| ix.shapes)
-            .filter(|(r, sh)| r.to_bits() == cfg.shape_radius_m.to_bits() && sh.len() == n)
-            .map(|(_, sh)| sh);
         shape_petioles(
             cloud,
             weights,
@@ -384,7 +439,7 @@ pub fn segment_organs_indexed(
     let mut neighbour_leaves = Vec::new();
     // One tree over the petiole points for both users of "a leaf touching a petiole".
     let pet_index = (!cfg.neighbour_stems_xy_m.is_empty() || cfg.node_rule == NodeRule::Organs)
-        .then(|| PetioleIndex::build(pts, &petioles))
+        .then(|| PetioleIndex::build(pts, petioles.iter().enumerate()))
         .flatten();
     if !cfg.neighbour_stems_xy_m.is_empty() {
         let foreign = neighbours_leaves(pts, &axis, pet_index.as_ref(), &leaves, cfg);
@@ -406,6 +461,7 @@ pub fn segment_organs_indexed(
             }
         }
     }
+    let mut node_organs = Vec::new();
     let node_heights_m = match cfg.node_rule {
         NodeRule::Petioles => petioles.iter().map(|c| c.centroid_m[2]).collect(),
         NodeRule::Attachments => {
@@ -416,7 +472,10 @@ pub fn segment_organs_indexed(
                 .collect();
             merge_heights(heights, cfg.node_min_separation_m)
         }
-        NodeRule::Organs => organ_nodes(pts, &axis, &petioles, pet_index.as_ref(), &leaves, cfg),
+        NodeRule::Organs => {
+            node_organs = organ_nodes(pts, &axis, &petioles, pet_index.as_ref(), &leaves, cfg);
+            node_organs.iter().map(|g| g.height_m).collect()
+        }
     };
     Segmentation {
         labels,
@@ -427,6 +486,7 @@ pub fn segment_organs_indexed(
         fruits,
         neighbour_leaves,
         node_heights_m,
+        node_organs,
     }
 }
 
@@ -498,6 +558,58 @@ fn stem_distances(
     out
 }
 
+/// The stem points SEA left out ([`SegmentConfig::axis_stem_m`]): not in `stem`, within
+/// `axis_stem_m` horizontally of the axis fitted to `stem`, neighbourhood (`shape_radius_m`,
+/// `pre_shapes` when the caller has them, else the same query and PCA here) not a sheet and
+/// upright. Ascending indices.
+fn axis_stem_points<'a>(
+    pts: &[nalgebra::Point3<f32>],
+    stem: &[usize],
+    kd: impl Fn() -> &'a KdIndex,
+    pre_shapes: Option<&[LocalShape]>,
+    cfg: &SegmentConfig,
+) -> Vec<usize> {
+    let axis = StemAxis::fit(pts, stem, cfg.tol_org_m * 3.0);
+    let mut in_stem = vec![false; pts.len()];
+    for &i in stem {
+        in_stem[i] = true;
+    }
+    let mut nbrs = Vec::new();
+    let upright_tube = |i: usize, nbrs: &mut Vec<usize>| -> bool {
+        let (cross, vertical) = match pre_shapes {
+            Some(sh) => {
+                let s = &sh[i];
+                if s.n < 3 {
+                    return false;
+                }
+                (s.sigma_m[1], s.axis.z.abs())
+            }
+            None => {
+                nbrs.clear();
+                kd().within(&pts[i], cfg.shape_radius_m as f32, nbrs);
+                if nbrs.len() < 3 {
+                    return false;
+                }
+                let Some(p) = pca(nbrs.iter().map(|&j| &pts[j])) else {
+                    return false;
+                };
+                (p.values[1].sqrt(), p.axes[0].z.abs())
+            }
+        };
+        cross <= cfg.axis_stem_max_cross_m && vertical >= cfg.axis_stem_min_vertical
+    };
+    (0..pts.len())
+        .filter(|&i| {
+            let p = pts[i];
+            if in_stem[i] || !p.coords.iter().all(|c| c.is_finite()) {
+                return false;
+            }
+            let (x, y) = axis.at(p.z as f64);
+            (p.x as f64 - x).hypot(p.y as f64 - y) <= cfg.axis_stem_m && upright_tube(i, &mut nbrs)
+        })
+        .collect()
+}
+
 /// Stem axis of the `Attachments` / `Organs` node rules and `petiole_attach_axis`: `(z, x, y)`
 /// vertices, ascending z, from the root.
 struct StemAxis(Vec<[f64; 3]>);
@@ -567,19 +679,22 @@ impl StemAxis {
     }
 }
 
-/// k-d tree over the points of all petiole clusters, answering "nearest petiole point":
-/// `(petiole cluster index, distance)`.
+/// k-d tree over the points of some organ clusters (all petioles; the `Organs` rule's anchored
+/// nodes), answering "nearest such point": `(cluster id, distance)`.
 struct PetioleIndex {
     kd: KdIndex,
     owner: Vec<usize>,
 }
 
 impl PetioleIndex {
-    /// `None` when there are no petiole points.
-    fn build(pts: &[nalgebra::Point3<f32>], petioles: &[OrganCluster]) -> Option<PetioleIndex> {
+    /// Over `(id, cluster)` pairs; `None` when they have no points.
+    fn build<'c>(
+        pts: &[nalgebra::Point3<f32>],
+        clusters: impl IntoIterator<Item = (usize, &'c OrganCluster)>,
+    ) -> Option<PetioleIndex> {
         let mut pp = Vec::new();
         let mut owner = Vec::new();
-        for (k, c) in petioles.iter().enumerate() {
+        for (k, c) in clusters {
             for &i in &c.indices {
                 pp.push(pts[i]);
                 owner.push(k);
@@ -596,7 +711,7 @@ impl PetioleIndex {
     }
 }
 
-/// The `Organs` node rule: connected groups of petiole and leaf clusters, node heights.
+/// The `Organs` node rule: connected groups of petiole and leaf clusters, ascending by height.
 fn organ_nodes(
     pts: &[nalgebra::Point3<f32>],
     axis: &StemAxis,
@@ -604,7 +719,7 @@ fn organ_nodes(
     pet_index: Option<&PetioleIndex>,
     leaves: &[OrganCluster],
     cfg: &SegmentConfig,
-) -> Vec<f64> {
+) -> Vec<NodeOrgans> {
     let all: Vec<&OrganCluster> = petioles.iter().chain(leaves.iter()).collect();
     let m = all.len();
     let mut parent: Vec<usize> = (0..m).collect();
@@ -647,18 +762,66 @@ fn organ_nodes(
             parent[a] = b;
         }
     }
-    let mut h: std::collections::BTreeMap<usize, f64> = Default::default();
+    if cfg.node_join_m > 0.0 {
+        // Floating leaves: groups with no petiole and no attachment (one leaf cluster each:
+        // leaves link only through petioles and attachments). One within `node_join_m` of an
+        // anchored group's cluster is a part of that node's blade (a leaf split by a fold or a
+        // gap), or a neighbour's leaf lying on ours: it joins that node.
+        let mut anchored = vec![false; m];
+        for k in 0..petioles.len() {
+            let r = find(&mut parent, k);
+            anchored[r] = true;
+        }
+        for &(_, k) in &att {
+            let r = find(&mut parent, k);
+            anchored[r] = true;
+        }
+        let is_anchored: Vec<bool> = (0..m).map(|k| anchored[find(&mut parent, k)]).collect();
+        let index = PetioleIndex::build(
+            pts,
+            all.iter()
+                .enumerate()
+                .filter(|(k, _)| is_anchored[*k])
+                .map(|(k, c)| (k, *c)),
+        );
+        if let Some(ix) = index {
+            let join = cfg.node_join_m as f32;
+            for k in (0..m).filter(|&k| !is_anchored[k]) {
+                let mut best: Option<(usize, f32)> = None;
+                for &i in &all[k].indices {
+                    if let Some((o, d)) = ix.nearest(&pts[i]) {
+                        if d <= join && best.is_none_or(|b| d < b.1) {
+                            best = Some((o, d));
+                        }
+                    }
+                }
+                if let Some((o, _)) = best {
+                    let (a, b) = (find(&mut parent, k), find(&mut parent, o));
+                    parent[a] = b;
+                }
+            }
+        }
+    }
+    let mut h: std::collections::BTreeMap<usize, NodeOrgans> = Default::default();
     for (k, c) in all.iter().enumerate() {
         let r = find(&mut parent, k);
         let z = att
             .iter()
             .find(|a| a.1 == k)
             .map_or(c.centroid_m[2], |a| a.0);
-        let e = h.entry(r).or_insert(f64::INFINITY);
-        *e = e.min(z);
+        let e = h.entry(r).or_insert(NodeOrgans {
+            height_m: f64::INFINITY,
+            ..Default::default()
+        });
+        e.height_m = e.height_m.min(z);
+        if k < petioles.len() {
+            e.petioles.push(c.instance);
+        } else {
+            e.leaves.push(c.instance);
+        }
     }
-    let mut v: Vec<f64> = h.into_values().collect();
-    v.sort_by(f64::total_cmp);
+    let mut v: Vec<NodeOrgans> = h.into_values().collect();
+    v.sort_by(|a, b| a.height_m.total_cmp(&b.height_m));
     v
 }
 

@@ -269,6 +269,18 @@ pub struct SegmentationConfig {
     /// face and droop away from one of them are that plant's and are not counted (not in the
     /// thesis, `planner::plant::ownership`). `[]` = off.
     pub neighbour_stems_xy_m: Vec<[f64; 2]>,
+    /// Stem stretches SEA left out: points within this horizontal distance of the stem axis
+    /// whose neighbourhood is an upright tube are stem (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::axis_stem_m`). 0 = off.
+    pub axis_stem_m: f64,
+    /// ... not a sheet: cross spread `sqrt(lambda_2)` at most this.
+    pub axis_stem_max_cross_m: f64,
+    /// ... upright: `|z|` of the neighbourhood's main axis at least this.
+    pub axis_stem_min_vertical: f64,
+    /// Organs rule: a leaf that neither touches a petiole nor attaches joins the node of the
+    /// nearest petiole / attached cluster within this (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::node_join_m`). 0 = off.
+    pub node_join_m: f64,
 }
 
 impl Default for SegmentationConfig {
@@ -290,6 +302,10 @@ impl Default for SegmentationConfig {
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
             neighbour_stems_xy_m: vec![[0.0, 0.20]],
+            axis_stem_m: 0.015,
+            axis_stem_max_cross_m: 0.004,
+            axis_stem_min_vertical: 0.8,
+            node_join_m: 0.02,
         }
     }
 }
@@ -416,6 +432,12 @@ impl PlannerConfig {
                     );
                 }
             }
+            v.range_f("axis_stem_m", s.axis_stem_m, 0.0, 0.1);
+            if s.axis_stem_m > 0.0 {
+                v.positive_f("axis_stem_max_cross_m", s.axis_stem_max_cross_m, 0.1);
+                v.range_f("axis_stem_min_vertical", s.axis_stem_min_vertical, 0.0, 1.0);
+            }
+            v.range_f("node_join_m", s.node_join_m, 0.0, 0.5);
             let f = &s.fruit;
             v.range_f("fruit.max_radius_m", f.max_radius_m, 0.0, 1.0);
             if f.max_radius_m > 0.0 {

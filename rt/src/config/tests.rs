@@ -268,3 +268,40 @@ fn neighbour_stems_are_validated_and_can_be_switched_off() {
         "the simulated row's far-side plants stand 0.20 m behind"
     );
 }
+
+#[test]
+fn axis_stem_and_node_join_are_validated_and_reach_the_planner() {
+    for (toml, key) in [
+        ("axis_stem_m = 0.5", "planner.segmentation.axis_stem_m"),
+        ("axis_stem_m = -0.01", "planner.segmentation.axis_stem_m"),
+        (
+            "axis_stem_min_vertical = 1.5",
+            "planner.segmentation.axis_stem_min_vertical",
+        ),
+        (
+            "axis_stem_max_cross_m = 0.0",
+            "planner.segmentation.axis_stem_max_cross_m",
+        ),
+        ("node_join_m = nan", "planner.segmentation.node_join_m"),
+    ] {
+        let e = err_of(&format!("[planner.segmentation]\n{toml}\n"));
+        assert!(e.keys().contains(&key), "{toml}: {e}");
+    }
+    // Switched off, the cross/vertical limits are not checked.
+    let off = Config::from_toml_str(
+        "[planner.segmentation]\naxis_stem_m = 0.0\naxis_stem_min_vertical = 1.5\nnode_join_m = 0.0\n",
+    )
+    .unwrap();
+    let s = crate::setup::planner_settings(&off, nalgebra::Isometry3::identity(), None, true, true);
+    assert_eq!(s.analyze.segment.axis_stem_m, 0.0);
+    assert_eq!(s.analyze.segment.node_join_m, 0.0);
+    let d = crate::setup::planner_settings(
+        &Config::default(),
+        nalgebra::Isometry3::identity(),
+        None,
+        true,
+        true,
+    );
+    assert_eq!(d.analyze.segment.axis_stem_m, 0.015);
+    assert_eq!(d.analyze.segment.node_join_m, 0.02);
+}

@@ -65,83 +65,103 @@ fn small_simulated_row_phenotypes_every_plant() {
 #[test]
 fn neighbour_stems_set_aside_only_other_plants_leaves() {
     use std::collections::HashMap;
-    let run = |stems: Vec<[f64; 2]>, name: &str| {
+    let run = |stems: Vec<[f64; 2]>, opposed_droop: bool, name: &str| {
         let mut cfg = common::test_config(4, 2);
         cfg.planner.segmentation.neighbour_stems_xy_m = stems;
+        cfg.planner.segmentation.neighbour_opposed_droop = opposed_droop;
         cfg.mission.write_clouds = true;
         let dir = common::out_dir(name);
         let res = common::run_quiet(cfg, dir.clone(), None);
         (res, dir)
     };
-    let (off, dir_off) = run(Vec::new(), "nb-off");
-    let (on, dir_on) = run(vec![[0.0, 0.20]], "nb-on");
-    let (mut own_aside, mut foreign_aside, mut foreign_total, mut own_total) = (0, 0, 0, 0);
-    for (p_off, p_on) in off.report.plants.iter().zip(&on.report.plants) {
-        assert_eq!(
-            p_off.neighbour_leaves,
-            Some(0),
-            "rule off: nothing set aside"
-        );
-        let read = |dir: &std::path::Path, kind: &str| {
-            planner::io::read_cloud_file(
-                dir.join(format!("clouds/plant{:02}_{kind}.ply", p_off.index)),
-            )
-            .expect("cloud written")
-        };
-        let (a, b, t) = (
-            read(&dir_off, "organs"),
-            read(&dir_on, "organs"),
-            read(&dir_off, "truth"),
-        );
-        assert_eq!(a.points(), b.points(), "same cloud in both runs");
-        let (la, ia) = (a.labels().unwrap(), a.instances().unwrap());
-        let ib = b.instances().unwrap();
-        let (tl, ti) = (t.labels().unwrap(), t.instances().unwrap());
-        // This plant: the owner of most true stem points.
-        let mut stem_owner: HashMap<u32, usize> = HashMap::new();
-        for k in 0..tl.len() {
-            if tl[k] == planner::plant::LABEL_STEM {
-                *stem_owner.entry(ti[k] / 1000).or_default() += 1;
+    let (off, dir_off) = run(Vec::new(), false, "nb-off");
+    // (own set aside, other plants' set aside, own total, other plants' total) of one "on" run.
+    let judge = |on: &rt::run::RunResult, dir_on: &std::path::Path| {
+        let (mut own_aside, mut foreign_aside, mut foreign_total, mut own_total) = (0, 0, 0, 0);
+        for (p_off, p_on) in off.report.plants.iter().zip(&on.report.plants) {
+            assert_eq!(
+                p_off.neighbour_leaves,
+                Some(0),
+                "rule off: nothing set aside"
+            );
+            let read = |dir: &std::path::Path, kind: &str| {
+                planner::io::read_cloud_file(
+                    dir.join(format!("clouds/plant{:02}_{kind}.ply", p_off.index)),
+                )
+                .expect("cloud written")
+            };
+            let (a, b, t) = (
+                read(&dir_off, "organs"),
+                read(dir_on, "organs"),
+                read(&dir_off, "truth"),
+            );
+            assert_eq!(a.points(), b.points(), "same cloud in both runs");
+            let (la, ia) = (a.labels().unwrap(), a.instances().unwrap());
+            let ib = b.instances().unwrap();
+            let (tl, ti) = (t.labels().unwrap(), t.instances().unwrap());
+            // This plant: the owner of most true stem points.
+            let mut stem_owner: HashMap<u32, usize> = HashMap::new();
+            for k in 0..tl.len() {
+                if tl[k] == planner::plant::LABEL_STEM {
+                    *stem_owner.entry(ti[k] / 1000).or_default() += 1;
+                }
             }
-        }
-        let me = stem_owner
-            .into_iter()
-            .max_by_key(|e| e.1)
-            .expect("stem seen")
-            .0;
-        // Per leaf cluster of the "off" run: truth owners, and whether "on" set it aside.
-        let mut clusters: HashMap<u32, (HashMap<u32, usize>, bool)> = HashMap::new();
-        for k in 0..la.len() {
-            if la[k] == planner::plant::LABEL_LEAF && ia[k] > 0 {
-                let e = clusters.entry(ia[k]).or_insert((HashMap::new(), true));
-                *e.0.entry(ti[k] / 1000).or_default() += 1;
-                e.1 &= ib[k] == 0;
+            let me = stem_owner
+                .into_iter()
+                .max_by_key(|e| e.1)
+                .expect("stem seen")
+                .0;
+            // Per leaf cluster of the "off" run: truth owners, and whether "on" set it aside.
+            let mut clusters: HashMap<u32, (HashMap<u32, usize>, bool)> = HashMap::new();
+            for k in 0..la.len() {
+                if la[k] == planner::plant::LABEL_LEAF && ia[k] > 0 {
+                    let e = clusters.entry(ia[k]).or_insert((HashMap::new(), true));
+                    *e.0.entry(ti[k] / 1000).or_default() += 1;
+                    e.1 &= ib[k] == 0;
+                }
             }
+            let mut aside_here = 0;
+            for (owners, aside) in clusters.values() {
+                let owner = owners.iter().max_by_key(|e| e.1).map(|e| *e.0);
+                let foreign = owner != Some(me);
+                foreign_total += foreign as u32;
+                own_total += !foreign as u32;
+                foreign_aside += (foreign && *aside) as u32;
+                own_aside += (!foreign && *aside) as u32;
+                aside_here += *aside as u32;
+            }
+            assert_eq!(p_on.neighbour_leaves, Some(aside_here), "reported count");
+            assert_eq!(
+                p_on.leaf_count.unwrap() + aside_here,
+                p_off.leaf_count.unwrap(),
+                "set-aside leaves leave the leaf count"
+            );
+            assert!(p_on.nodes <= p_off.nodes, "never adds a node");
         }
-        let mut aside_here = 0;
-        for (owners, aside) in clusters.values() {
-            let owner = owners.iter().max_by_key(|e| e.1).map(|e| *e.0);
-            let foreign = owner != Some(me);
-            foreign_total += foreign as u32;
-            own_total += !foreign as u32;
-            foreign_aside += (foreign && *aside) as u32;
-            own_aside += (!foreign && *aside) as u32;
-            aside_here += *aside as u32;
-        }
-        assert_eq!(p_on.neighbour_leaves, Some(aside_here), "reported count");
-        assert_eq!(
-            p_on.leaf_count.unwrap() + aside_here,
-            p_off.leaf_count.unwrap(),
-            "set-aside leaves leave the leaf count"
-        );
-        assert!(p_on.nodes <= p_off.nodes, "never adds a node");
-    }
+        (own_aside, foreign_aside, own_total, foreign_total)
+    };
+    let (on, dir_on) = run(vec![[0.0, 0.20]], false, "nb-on");
+    let (own_aside, foreign_aside, own_total, foreign_total) = judge(&on, &dir_on);
     eprintln!(
-        "leaf clusters: own {own_total} (set aside {own_aside}), other plants' {foreign_total} (set aside {foreign_aside})"
+        "two-cue rule: leaf clusters own {own_total} (set aside {own_aside}), other plants' {foreign_total} (set aside {foreign_aside})"
     );
     assert_eq!(own_aside, 0, "a leaf of the plant itself was set aside");
     assert!(
         foreign_total > 0 && foreign_aside * 3 >= foreign_total,
         "only {foreign_aside} of {foreign_total} other plants' leaves set aside"
+    );
+    // `neighbour_opposed_droop`: more of the other plants' leaves, still none of its own.
+    let (droop, dir_droop) = run(vec![[0.0, 0.20]], true, "nb-droop");
+    let (own_d, foreign_d, _, _) = judge(&droop, &dir_droop);
+    eprintln!(
+        "with opposed droop: set aside own {own_d}, other plants' {foreign_d} of {foreign_total}"
+    );
+    assert_eq!(
+        own_d, 0,
+        "opposed droop set aside a leaf of the plant itself"
+    );
+    assert!(
+        foreign_d > foreign_aside,
+        "opposed droop adds nothing: {foreign_d}"
     );
 }

@@ -19,20 +19,56 @@
 //! Either cue alone misjudges leaves in the gap between the two plants (a target leaf pointing
 //! backwards ends nearer the neighbour's stem; a neighbour leaf turned sideways droops along
 //! neither direction); requiring both keeps every doubtful leaf with the target.
+//!
+//! A third, stronger cue needs no near edge ([`OwnershipCues::opposed_droop`]): a blade that
+//! falls away from the neighbour's stem *and* rises away from the target's hangs from behind
+//! (a target leaf droops away from its own stem wherever it points). It also judges clusters
+//! that reach within the target's attachment distance, but none touching a petiole.
 
 use nalgebra::Point3;
 
-/// Whether the leaf cluster `members` (indices into `pts`, `{P_i}`) belongs to the plant whose
-/// stem is the vertical line through `neighbour_xy` (`{P_i}` x/y, metres) rather than to the
-/// plant whose stem axis passes through `own_axis(z)` at height `z`. See the module docs.
-/// Non-finite members are ignored; a cluster without a well-posed plane fit (fewer than 3
-/// points, all on one vertical line, or no horizontal spread) stays with the target.
-pub fn is_neighbours_leaf(
+/// The two cues of the module docs for one leaf cluster against one neighbouring stem.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OwnershipCues {
+    /// Horizontal distance of the member nearest the target's stem axis, m.
+    pub d_own_m: f64,
+    /// Horizontal distance of the member nearest the neighbour's stem line, m.
+    pub d_neighbour_m: f64,
+    /// Radial slope `dz/dr` of the cluster's plane, `r` outwards from the target's axis.
+    pub slope_own: f64,
+    /// The same, `r` outwards from the neighbour's stem.
+    pub slope_neighbour: f64,
+}
+
+impl OwnershipCues {
+    /// Cue 1 and cue 2 together (an unattached leaf, module docs).
+    pub fn near_edge_and_droop(&self) -> bool {
+        self.d_neighbour_m < self.d_own_m && self.slope_neighbour < self.slope_own
+    }
+
+    /// Opposed droop: the blade falls away from the neighbour's stem *and* rises away from the
+    /// target's axis, i.e. it hangs from behind towards the target. A target leaf droops away
+    /// from its own stem wherever it points, so this holds even for a neighbour leaf that
+    /// reaches past the target's stem (near edge nearer ours, within the `Organs` rule's
+    /// attachment distance); only a member within `clear_m` of our axis (the stem's own
+    /// shell, `r_pet_l`) keeps it ours. On the simulated rows (3 seeds, 24 plants) it held
+    /// for 25 of the 40 neighbour clusters the two-cue rule left and for none of 247 own ones.
+    pub fn opposed_droop(&self, clear_m: f64) -> bool {
+        self.d_own_m > clear_m && self.slope_own > 0.0 && self.slope_neighbour < 0.0
+    }
+}
+
+/// [`OwnershipCues`] of the leaf cluster `members` (indices into `pts`, `{P_i}`) against the
+/// neighbour whose stem is the vertical line through `neighbour_xy` (`{P_i}` x/y, metres), the
+/// target's stem axis passing through `own_axis(z)` at height `z`. Non-finite members are
+/// ignored; `None` (the cluster stays with the target) without a well-posed plane fit (fewer
+/// than 3 points, all on one vertical line, or no horizontal spread).
+pub fn ownership_cues(
     pts: &[Point3<f32>],
     members: &[usize],
     own_axis: impl Fn(f64) -> (f64, f64),
     neighbour_xy: [f64; 2],
-) -> bool {
+) -> Option<OwnershipCues> {
     let [nx, ny] = neighbour_xy;
     let (mut d_own, mut d_nb) = (f64::INFINITY, f64::INFINITY);
     let mut n = 0.0;
@@ -52,12 +88,9 @@ pub fn is_neighbours_leaf(
         c[2] += z;
     }
     if n < 3.0 {
-        return false;
+        return None;
     }
     let c = [c[0] / n, c[1] / n, c[2] / n];
-    if d_nb >= d_own {
-        return false;
-    }
     // Least-squares plane z = c_z + bx (x - c_x) + by (y - c_y) (normal equations, centred).
     let (mut sxx, mut syy, mut sxy, mut sxz, mut syz) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for &i in members {
@@ -74,7 +107,7 @@ pub fn is_neighbours_leaf(
     }
     let det = sxx * syy - sxy * sxy;
     if det.is_nan() || det <= 1e-12 * (sxx + syy).powi(2) {
-        return false;
+        return None;
     }
     let bx = (syy * sxz - sxy * syz) / det;
     let by = (sxx * syz - sxy * sxz) / det;
@@ -84,10 +117,23 @@ pub fn is_neighbours_leaf(
         (l > 1e-9).then(|| (bx * dx + by * dy) / l)
     };
     let (ox, oy) = own_axis(c[2]);
-    match (radial_slope(ox, oy), radial_slope(nx, ny)) {
-        (Some(s_own), Some(s_nb)) => s_nb < s_own,
-        _ => false,
-    }
+    Some(OwnershipCues {
+        d_own_m: d_own,
+        d_neighbour_m: d_nb,
+        slope_own: radial_slope(ox, oy)?,
+        slope_neighbour: radial_slope(nx, ny)?,
+    })
+}
+
+/// Whether the (unattached) leaf cluster `members` belongs to the neighbour by both cues of the
+/// module docs ([`OwnershipCues::near_edge_and_droop`]).
+pub fn is_neighbours_leaf(
+    pts: &[Point3<f32>],
+    members: &[usize],
+    own_axis: impl Fn(f64) -> (f64, f64),
+    neighbour_xy: [f64; 2],
+) -> bool {
+    ownership_cues(pts, members, own_axis, neighbour_xy).is_some_and(|c| c.near_edge_and_droop())
 }
 
 #[cfg(test)]
@@ -136,10 +182,40 @@ mod tests {
         assert!(!judge(&blade(0.0, 0.125, 0.5, 0.04, (0.0, 1.0), 0.4)));
     }
 
+    fn cues(pts: &[Point3<f32>]) -> Option<OwnershipCues> {
+        let m: Vec<usize> = (0..pts.len()).collect();
+        ownership_cues(pts, &m, |_| (0.0, 0.0), [0.0, 0.2])
+    }
+
     #[test]
-    fn a_leaf_nearer_the_target_stays_whatever_its_slope() {
+    fn a_leaf_nearer_the_target_fails_the_near_edge_cue() {
         assert!(!judge(&blade(0.0, 0.06, 0.5, 0.03, (0.0, -1.0), 0.4)));
         assert!(!judge(&blade(0.1, -0.05, 0.5, 0.03, (1.0, 0.0), 0.4)));
+    }
+
+    #[test]
+    fn opposed_droop_takes_a_leaf_hanging_from_behind_past_our_stem() {
+        // Near edge 3 cm from our stem, drooping towards -y (towards us, away from the
+        // neighbour): it hangs from behind.
+        let c = cues(&blade(0.0, 0.06, 0.5, 0.03, (0.0, -1.0), 0.4)).unwrap();
+        assert!(c.slope_own > 0.0 && c.slope_neighbour < 0.0, "{c:?}");
+        assert!(c.opposed_droop(0.015));
+        // ... but not once it touches our stem's shell.
+        assert!(!c.opposed_droop(0.035));
+        // Our own leaves droop away from our stem wherever they point: never taken.
+        for (cx, cy, u) in [
+            (0.0, 0.06, (0.0, 1.0)),
+            (0.0, 0.125, (0.0, 1.0)),
+            (0.1, -0.05, (0.894, -0.447)),
+            (-0.08, 0.0, (-1.0, 0.0)),
+            (0.0, -0.08, (0.0, -1.0)),
+        ] {
+            let c = cues(&blade(cx, cy, 0.5, 0.03, u, 0.4)).unwrap();
+            assert!(!c.opposed_droop(0.015), "({cx}, {cy}) {u:?}: {c:?}");
+        }
+        // A neighbour leaf turned sideways droops along neither direction: kept.
+        let c = cues(&blade(0.1, 0.12, 0.5, 0.03, (1.0, 0.0), 0.4)).unwrap();
+        assert!(!(c.slope_own > 0.0 && c.slope_neighbour < 0.0), "{c:?}");
     }
 
     #[test]

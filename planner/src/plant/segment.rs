@@ -13,7 +13,7 @@
 
 use super::cluster::weighted_clusters;
 use super::fruit::{detect_fruits, Fruit, FruitConfig};
-use super::ownership::is_neighbours_leaf;
+use super::ownership::ownership_cues;
 use super::sea::to64;
 use super::shape::{local_shapes, LocalShape};
 use super::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
@@ -82,6 +82,15 @@ pub struct SegmentConfig {
     /// plant's: it keeps label leaf but gets instance 0 and counts neither as a leaf nor as a
     /// node ([`Segmentation::neighbour_leaves`]). Empty = off (thesis).
     pub neighbour_stems_xy_m: Vec<[f64; 2]>,
+    /// With `neighbour_stems_xy_m`: also give a neighbour the leaf clusters that hang from
+    /// behind ([`super::ownership::OwnershipCues::opposed_droop`]: falling away from its stem,
+    /// rising away from ours), attached or not, unless they touch a petiole or our stem's
+    /// `r_pet_l` shell. `false` (default) = only the two-cue rule for unattached clusters.
+    /// Measured on the simulated row (seeds 1-5, 40 plants): it sets aside most neighbour
+    /// clusters the two-cue rule keeps, but the node count's sum |error| grows 52 -> 65 (exact
+    /// 11 -> 7), because the count then shows its under-count (leaves of several nodes merged
+    /// into one cluster, nodes never seen), which the kept neighbour leaves had masked.
+    pub neighbour_opposed_droop: bool,
     /// Not in the thesis: stem stretches SEA left out (hidden in one view, found too short, or
     /// below its lowest start point) are recovered from the stem axis fitted to the SEA stem
     /// ([`NodeRule`] docs: per-height medians, from the root, held vertical above the top):
@@ -169,6 +178,7 @@ impl Default for SegmentConfig {
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
             neighbour_stems_xy_m: Vec::new(),
+            neighbour_opposed_droop: false,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
@@ -491,9 +501,11 @@ pub fn segment_organs_indexed(
 }
 
 /// Per leaf cluster: is it a neighbouring plant's ([`super::ownership`], any of
-/// `neighbour_stems_xy_m`)? Only clusters that neither attach to the stem axis
-/// (`node_attach_m`) nor touch a petiole (within `2 tol_org`, the `Organs` node rule's link)
-/// are judged; the rest are this plant's.
+/// `neighbour_stems_xy_m`)? Clusters touching a petiole (within `2 tol_org`, the `Organs` node
+/// rule's link) are this plant's; the others are the neighbour's when they hang from behind
+/// ([`super::ownership::OwnershipCues::opposed_droop`] clear of the stem shell `r_pet_l`, with
+/// `neighbour_opposed_droop`) or, not attaching to the stem axis (`node_attach_m`), when both
+/// the near-edge and droop cues agree.
 fn neighbours_leaves(
     pts: &[nalgebra::Point3<f32>],
     axis: &StemAxis,
@@ -505,22 +517,23 @@ fn neighbours_leaves(
     leaves
         .iter()
         .map(|c| {
-            if axis
-                .attachment(pts, &c.indices, cfg.node_attach_m)
-                .is_some()
-            {
-                return false;
-            }
             let touches_petiole = pet_index.is_some_and(|ix| {
                 c.indices
                     .iter()
                     .any(|&i| ix.nearest(&pts[i]).is_some_and(|(_, d)| d <= link))
             });
-            !touches_petiole
-                && cfg
-                    .neighbour_stems_xy_m
-                    .iter()
-                    .any(|&nb| is_neighbours_leaf(pts, &c.indices, |z| axis.at(z), nb))
+            if touches_petiole {
+                return false;
+            }
+            let attached = axis
+                .attachment(pts, &c.indices, cfg.node_attach_m)
+                .is_some();
+            cfg.neighbour_stems_xy_m.iter().any(|&nb| {
+                ownership_cues(pts, &c.indices, |z| axis.at(z), nb).is_some_and(|q| {
+                    (cfg.neighbour_opposed_droop && q.opposed_droop(cfg.r_pet_l_m))
+                        || (!attached && q.near_edge_and_droop())
+                })
+            })
         })
         .collect()
 }

@@ -269,6 +269,11 @@ pub struct SegmentationConfig {
     /// face and droop away from one of them are that plant's and are not counted (not in the
     /// thesis, `planner::plant::ownership`). `[]` = off.
     pub neighbour_stems_xy_m: Vec<[f64; 2]>,
+    /// Also give a neighbour the leaves that hang from behind (fall away from its stem, rise
+    /// away from ours), attached or not, unless they touch a petiole or our stem's shell
+    /// (`planner::plant::ownership::OwnershipCues::opposed_droop`). Off by default: see
+    /// `planner::plant::segment::SegmentConfig::neighbour_opposed_droop` for why.
+    pub neighbour_opposed_droop: bool,
     /// Stem stretches SEA left out: points within this horizontal distance of the stem axis
     /// whose neighbourhood is an upright tube are stem (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::axis_stem_m`). 0 = off.
@@ -302,6 +307,7 @@ impl Default for SegmentationConfig {
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
             neighbour_stems_xy_m: vec![[0.0, 0.20]],
+            neighbour_opposed_droop: false,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,

@@ -572,9 +572,9 @@ fn stem_distances(
 }
 
 /// The stem points SEA left out ([`SegmentConfig::axis_stem_m`]): not in `stem`, within
-/// `axis_stem_m` horizontally of the axis fitted to `stem`, neighbourhood (`shape_radius_m`,
-/// `pre_shapes` when the caller has them, else the same query and PCA here) not a sheet and
-/// upright. Ascending indices.
+/// `axis_stem_m` horizontally of the axis fitted to `stem`, neighbourhood (`shape_radius_m`:
+/// the PCA of the k-d query here; `pre_shapes`, when the caller has them, rule sheets out
+/// first) not a sheet and upright. Ascending indices.
 fn axis_stem_points<'a>(
     pts: &[nalgebra::Point3<f32>],
     stem: &[usize],
@@ -588,28 +588,25 @@ fn axis_stem_points<'a>(
         in_stem[i] = true;
     }
     let mut nbrs = Vec::new();
+    // The caller's shapes (same query) rule out sheets cheaply; the main axis comes from the
+    // PCA of the same neighbourhood, computed here for the few points near the axis.
     let upright_tube = |i: usize, nbrs: &mut Vec<usize>| -> bool {
-        let (cross, vertical) = match pre_shapes {
-            Some(sh) => {
-                let s = &sh[i];
-                if s.n < 3 {
-                    return false;
-                }
-                (s.sigma_m[1], s.axis.z.abs())
+        if let Some(sh) = pre_shapes {
+            let s = &sh[i];
+            if s.n < 3 || s.sigma_m[1] > cfg.axis_stem_max_cross_m {
+                return false;
             }
-            None => {
-                nbrs.clear();
-                kd().within(&pts[i], cfg.shape_radius_m as f32, nbrs);
-                if nbrs.len() < 3 {
-                    return false;
-                }
-                let Some(p) = pca(nbrs.iter().map(|&j| &pts[j])) else {
-                    return false;
-                };
-                (p.values[1].sqrt(), p.axes[0].z.abs())
-            }
+        }
+        nbrs.clear();
+        kd().within(&pts[i], cfg.shape_radius_m as f32, nbrs);
+        if nbrs.len() < 3 {
+            return false;
+        }
+        let Some(p) = pca(nbrs.iter().map(|&j| &pts[j])) else {
+            return false;
         };
-        cross <= cfg.axis_stem_max_cross_m && vertical >= cfg.axis_stem_min_vertical
+        p.values[1].sqrt() <= cfg.axis_stem_max_cross_m
+            && p.axes[0].z.abs() >= cfg.axis_stem_min_vertical
     };
     (0..pts.len())
         .filter(|&i| {

@@ -17,6 +17,8 @@ use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::voxel::voxel_downsample_counted;
 use crate::spatial::{voxel_downsample, KdIndex};
 use nalgebra::{Point3, Vector3};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::OnceLock;
 
 /// SEA parameters (§4). Lengths in metres, angles in degrees.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -365,6 +367,7 @@ impl StemExtractor {
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
         let mut ran = 0;
         let mut stopped = false;
+        let memo = ChainMemo::new(index.d1.len());
         while ran < n && !stopped {
             let lo = ran;
             while ran < n && ran - lo < CHAIN_BATCH {
@@ -381,7 +384,7 @@ impl StemExtractor {
                         return None;
                     }
                     let m = lo + k * CHAIN_CHUNK + j;
-                    *slot = Some(self.chain(index, m, d_adj_m, &mut nbrs));
+                    *slot = Some(self.chain(index, m, d_adj_m, &memo, &mut nbrs));
                 }
                 Some(())
             };
@@ -411,57 +414,119 @@ impl StemExtractor {
 }
 
 impl StemExtractor {
-    /// Steps C–E for start point `m` at `d_adj_m` (`nbrs`: scratch).
+    /// Steps C–E for start point `m` at `d_adj_m` (`memo`: this run's step and segment memo,
+    /// `nbrs`: scratch).
     fn chain(
         &self,
         index: &SeaIndex,
         m: usize,
         d_adj_m: f64,
+        memo: &ChainMemo,
         nbrs: &mut Vec<usize>,
     ) -> StemCandidate {
         let cfg = &self.cfg;
         let pts = index.d1.points();
         let s = &index.start_points[m];
         let max_steps = ((index.h_plant_m / 1e-4).ceil() as usize).max(1) + 1;
-        // Step C: greedy upward chain.
+        // Step C: greedy upward chain. The step from a `P_d1` node depends only on that node
+        // (and `d_adj`), so chains that meet share the rest of their path: memoized.
         let mut chain = Vec::new();
-        let mut c = to64(s);
+        let mut next = self.step(index, &to64(s), d_adj_m, nbrs);
         for _ in 0..max_steps {
-            nbrs.clear();
-            index.kd.within(&to32(&c), d_adj_m as f32, nbrs);
-            let mut best: Option<usize> = None;
-            let mut best_g = 0.0;
-            for &j in nbrs.iter() {
-                if index.searchable.as_ref().is_some_and(|s| !s[j]) {
-                    continue;
+            let Some(j) = next else { break };
+            chain.push(j);
+            next = match memo.next[j].load(Ordering::Relaxed) {
+                NEXT_UNKNOWN => {
+                    let b = self.step(index, &to64(&pts[j]), d_adj_m, nbrs);
+                    memo.next[j].store(b.map_or(NEXT_NONE, |b| b as u32), Ordering::Relaxed);
+                    b
                 }
-                let g = cfg.gain(&c, &to64(&pts[j]));
-                if g < cfg.g_th || g <= 0.0 {
-                    continue;
-                }
-                if g > best_g || (g == best_g && best.is_some_and(|b| j < b)) {
-                    best_g = g;
-                    best = Some(j);
-                }
-            }
-            match best {
-                Some(j) => {
-                    chain.push(j);
-                    c = to64(&pts[j]);
-                }
-                None => break,
-            }
+                NEXT_NONE => None,
+                b => Some(b as usize),
+            };
         }
         // Step D: densification against P_d1 (every hit, then sorted and deduplicated: the
-        // same set as the stamped pass of `densify`).
-        let mut chain_pts = Vec::with_capacity(chain.len() + 1);
-        chain_pts.push(*s);
-        chain_pts.extend(chain.iter().map(|&j| pts[j]));
-        let mut dense = densify_stamped(&chain_pts, pts, &index.kd, cfg.d_ip_m, None, nbrs);
+        // same set as the stamped pass of `densify`). The hits of a segment from node `j` to
+        // its successor depend only on `j`: memoized.
+        let mut dense = match chain.first() {
+            Some(&j) => densify_stamped(&[*s, pts[j]], pts, &index.kd, cfg.d_ip_m, None, nbrs),
+            None => Vec::new(),
+        };
+        for w in chain.windows(2) {
+            let hits = memo.hits[w[0]].get_or_init(|| {
+                densify_stamped(
+                    &[pts[w[0]], pts[w[1]]],
+                    pts,
+                    &index.kd,
+                    cfg.d_ip_m,
+                    None,
+                    &mut Vec::new(),
+                )
+                .into_iter()
+                .map(|q| q as u32)
+                .collect()
+            });
+            dense.extend(hits.iter().map(|&q| q as usize));
+        }
         dense.extend_from_slice(&chain);
         dense.sort_unstable();
         dense.dedup();
         score_candidate(index, s, chain, dense)
+    }
+
+    /// Step C's choice from `c`: the searchable `P_d1` point within `d_adj` of the highest
+    /// gain `>= g_th` (lowest index among equal gains; independent of the query's order).
+    fn step(
+        &self,
+        index: &SeaIndex,
+        c: &Point3<f64>,
+        d_adj_m: f64,
+        nbrs: &mut Vec<usize>,
+    ) -> Option<usize> {
+        let cfg = &self.cfg;
+        let pts = index.d1.points();
+        nbrs.clear();
+        index.kd.within(&to32(c), d_adj_m as f32, nbrs);
+        let mut best: Option<usize> = None;
+        let mut best_g = 0.0;
+        for &j in nbrs.iter() {
+            if index.searchable.as_ref().is_some_and(|s| !s[j]) {
+                continue;
+            }
+            let g = cfg.gain(c, &to64(&pts[j]));
+            if g < cfg.g_th || g <= 0.0 {
+                continue;
+            }
+            if g > best_g || (g == best_g && best.is_some_and(|b| j < b)) {
+                best_g = g;
+                best = Some(j);
+            }
+        }
+        best
+    }
+}
+
+/// [`ChainMemo::next`]: not computed yet.
+const NEXT_UNKNOWN: u32 = u32::MAX;
+/// [`ChainMemo::next`]: the chain ends at this node.
+const NEXT_NONE: u32 = u32::MAX - 1;
+
+/// Per-run memo of [`StemExtractor::chain`], shared by its threads. Every entry is a pure
+/// function of its node (at the run's `d_adj` and `d_ip`), so which thread fills it first
+/// does not matter.
+struct ChainMemo {
+    /// Successor of each `P_d1` node ([`NEXT_UNKNOWN`], [`NEXT_NONE`] or an index).
+    next: Vec<AtomicU32>,
+    /// Densification hits of the segment from each node to its successor, in discovery order.
+    hits: Vec<OnceLock<Box<[u32]>>>,
+}
+
+impl ChainMemo {
+    fn new(n: usize) -> Self {
+        ChainMemo {
+            next: (0..n).map(|_| AtomicU32::new(NEXT_UNKNOWN)).collect(),
+            hits: (0..n).map(|_| OnceLock::new()).collect(),
+        }
     }
 }
 
@@ -680,6 +745,78 @@ mod tests {
         let o = Point3::origin();
         assert_eq!(c.gain(&o, &Point3::new(0.01, 0.0, 0.0)), 0.0, "not upward");
         assert_eq!(c.gain(&o, &o), 0.0);
+    }
+
+    /// Steps C–E for start point `m` without any memo (the code before [`ChainMemo`]).
+    fn chain_unmemoized(
+        ex: &StemExtractor,
+        index: &SeaIndex,
+        m: usize,
+        d_adj_m: f64,
+    ) -> StemCandidate {
+        let cfg = &ex.cfg;
+        let pts = index.d1.points();
+        let s = &index.start_points[m];
+        let max_steps = ((index.h_plant_m / 1e-4).ceil() as usize).max(1) + 1;
+        let mut nbrs = Vec::new();
+        let mut chain = Vec::new();
+        let mut c = to64(s);
+        for _ in 0..max_steps {
+            nbrs.clear();
+            index.kd.within(&to32(&c), d_adj_m as f32, &mut nbrs);
+            let mut best: Option<usize> = None;
+            let mut best_g = 0.0;
+            for &j in nbrs.iter() {
+                if index.searchable.as_ref().is_some_and(|s| !s[j]) {
+                    continue;
+                }
+                let g = cfg.gain(&c, &to64(&pts[j]));
+                if g < cfg.g_th || g <= 0.0 {
+                    continue;
+                }
+                if g > best_g || (g == best_g && best.is_some_and(|b| j < b)) {
+                    best_g = g;
+                    best = Some(j);
+                }
+            }
+            match best {
+                Some(j) => {
+                    chain.push(j);
+                    c = to64(&pts[j]);
+                }
+                None => break,
+            }
+        }
+        let mut chain_pts = vec![*s];
+        chain_pts.extend(chain.iter().map(|&j| pts[j]));
+        let mut dense = densify_stamped(&chain_pts, pts, &index.kd, cfg.d_ip_m, None, &mut nbrs);
+        dense.extend_from_slice(&chain);
+        dense.sort_unstable();
+        dense.dedup();
+        score_candidate(index, s, chain, dense)
+    }
+
+    /// The memoized chains (shared steps and segment hits) are the chains grown one by one.
+    #[test]
+    fn memoized_chains_equal_unmemoized_chains() {
+        use crate::synth::{SynthPlant, SynthPlantParams};
+        let p = SynthPlant::generate(
+            &SynthPlantParams {
+                stem_gap_m: Some((0.30, 0.36)),
+                ..SynthPlantParams::issue2_benchmark(100_000, 0.001)
+            },
+            1,
+        );
+        let ex = StemExtractor::default();
+        let index = SeaIndex::build(&p.cloud, &ex.cfg).unwrap();
+        for d_adj in [0.02, 0.035, 0.07] {
+            let got = ex.extract_metered(&index, d_adj, &mut Budget::UNLIMITED.start());
+            let want: Vec<StemCandidate> = (0..index.start_points.len())
+                .map(|m| chain_unmemoized(&ex, &index, m, d_adj))
+                .collect();
+            assert_eq!(got.candidates, want, "d_adj {d_adj}");
+            assert!(want.iter().filter(|c| c.chain.len() > 5).count() > 10);
+        }
     }
 
     /// Chains run in parallel batches; a quanta budget still stops after the same chains: the

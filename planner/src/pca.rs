@@ -17,6 +17,33 @@ where
     I: IntoIterator<Item = &'a Point3<f32>>,
     I::IntoIter: Clone,
 {
+    let (mean, cov) = mean_covariance(points)?;
+    Some(pca_of_covariance(Point3::from(mean), &cov))
+}
+
+/// `pca(points)?.values`, bit for bit (the same mean and covariance; the eigenvalues of
+/// nalgebra's decomposition without its eigenvectors, which do not feed back into them), without
+/// computing the axes.
+pub fn pca_values<'a, I>(points: I) -> Option<[f64; 3]>
+where
+    I: IntoIterator<Item = &'a Point3<f32>>,
+    I::IntoIter: Clone,
+{
+    let (_, cov) = mean_covariance(points)?;
+    let e = cov.symmetric_eigenvalues();
+    let mut v = [e[0], e[1], e[2]];
+    // Descending; `pca_of_covariance` sorts indices with the same comparison, and equal keys
+    // are equal values.
+    v.sort_by(|a, b| b.total_cmp(a));
+    Some(v.map(|x| x.max(0.0)))
+}
+
+/// Mean and covariance (1/N) of [`pca`]; `None` for fewer than 2 points.
+fn mean_covariance<'a, I>(points: I) -> Option<(Vector3<f64>, Matrix3<f64>)>
+where
+    I: IntoIterator<Item = &'a Point3<f32>>,
+    I::IntoIter: Clone,
+{
     let it = points.into_iter();
     let mut n = 0usize;
     let mut sum = Vector3::<f64>::zeros();
@@ -34,7 +61,7 @@ where
         cov += d * d.transpose();
     }
     cov /= n as f64;
-    Some(pca_of_covariance(Point3::from(mean), &cov))
+    Some((mean, cov))
 }
 
 /// Sorted symmetric eigendecomposition of a 3x3 covariance matrix.
@@ -60,5 +87,29 @@ mod tests {
         assert!(r.axes[0].z.abs() > 0.999);
         assert!(r.values[0] >= r.values[1] && r.values[1] >= r.values[2]);
         assert!(pca(&pts[..1]).is_none());
+    }
+
+    /// `pca_values` is `pca(..).values` bit for bit (random, degenerate and duplicate sets).
+    #[test]
+    fn values_only_equal_full_decomposition() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for case in 0..20_000 {
+            let n = rng.gen_range(0..40);
+            let s = [1e-3f32, 1.0, 0.02][case % 3];
+            let mut pts: Vec<Point3<f32>> = (0..n)
+                .map(|_| {
+                    Point3::new(
+                        rng.gen_range(-s..s) + 0.3,
+                        rng.gen_range(-s..s) * [1.0, 0.05, 0.0][case % 3],
+                        rng.gen_range(-s..s) - 1.2,
+                    )
+                })
+                .collect();
+            if case % 7 == 0 && n > 2 {
+                pts[1] = pts[0];
+            }
+            assert_eq!(pca_values(&pts), pca(&pts).map(|p| p.values), "case {case}");
+        }
     }
 }

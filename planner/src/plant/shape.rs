@@ -7,18 +7,17 @@
 //! points spread along one axis and only by about the tube radius across it (`sqrt(lambda_2)`
 //! ~ 1–3 mm); a leaf blade is a sheet, which spreads by ~`r/2` in two directions.
 
-use crate::pca::pca;
+use crate::pca::pca_values;
 use crate::spatial::pool::{with_pool, Abandon};
 use crate::spatial::KdIndex;
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 
 /// Shape of one point's neighbourhood.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LocalShape {
     /// `sqrt` of the three PCA eigenvalues, descending (spread along/across the main axis), m.
+    /// Zero for fewer than 3 neighbours.
     pub sigma_m: [f64; 3],
-    /// First principal axis (unit; sign arbitrary). Zero for fewer than 3 neighbours.
-    pub axis: Vector3<f64>,
     /// Number of neighbours (including the point).
     pub n: usize,
 }
@@ -37,7 +36,6 @@ impl LocalShape {
 pub fn local_shapes(points: &[Point3<f32>], kd: &KdIndex, radius_m: f64) -> Vec<LocalShape> {
     let empty = LocalShape {
         sigma_m: [0.0; 3],
-        axis: Vector3::zeros(),
         n: 0,
     };
     let mut out = vec![empty; points.len()];
@@ -60,27 +58,51 @@ pub fn local_shapes(points: &[Point3<f32>], kd: &KdIndex, radius_m: f64) -> Vec<
 /// Points per work chunk of [`local_shapes`].
 const SHAPE_CHUNK: usize = 4096;
 
-/// The shape of the neighbourhood of `q` (`nbrs`: scratch).
+/// The shape of the neighbourhood of `q` (`nbrs`: scratch for the neighbours, in the radius
+/// query's order, so the PCA sums run in the same order as over the query's index list).
 fn local_shape(
     points: &[Point3<f32>],
     kd: &KdIndex,
     q: &Point3<f32>,
     radius_m: f64,
-    nbrs: &mut Vec<usize>,
+    nbrs: &mut Vec<Point3<f32>>,
 ) -> LocalShape {
     nbrs.clear();
-    kd.within(q, radius_m as f32, nbrs);
+    kd.within_each(q, radius_m as f32, |i| nbrs.push(points[i]));
     let n = nbrs.len();
-    match pca(nbrs.iter().map(|&i| &points[i])).filter(|_| n >= 3) {
-        Some(p) => LocalShape {
-            sigma_m: p.values.map(f64::sqrt),
-            axis: p.axes[0],
-            n,
-        },
-        None => LocalShape {
-            sigma_m: [0.0; 3],
-            axis: Vector3::zeros(),
-            n,
-        },
+    let values = if n >= 3 {
+        pca_values(nbrs.iter())
+    } else {
+        None
+    };
+    LocalShape {
+        sigma_m: values.map_or([0.0; 3], |v| v.map(f64::sqrt)),
+        n,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every shape is the full PCA (`crate::pca::pca`) of the radius query's index list.
+    #[test]
+    fn shapes_equal_the_pca_of_each_neighbourhood() {
+        use crate::synth::{SynthPlant, SynthPlantParams};
+        let p = SynthPlant::generate(&SynthPlantParams::issue2_benchmark(60_000, 0.001), 2);
+        let d1 = crate::spatial::voxel_downsample(&p.cloud, 0.005);
+        let pts = d1.points();
+        let kd = KdIndex::build(pts);
+        let got = local_shapes(pts, &kd, 0.011);
+        let mut nbrs = Vec::new();
+        for (q, s) in pts.iter().zip(&got) {
+            nbrs.clear();
+            kd.within(q, 0.011, &mut nbrs);
+            let want = crate::pca::pca(nbrs.iter().map(|&i| &pts[i]))
+                .filter(|_| nbrs.len() >= 3)
+                .map_or([0.0; 3], |p| p.values.map(f64::sqrt));
+            assert_eq!((s.sigma_m, s.n), (want, nbrs.len()));
+        }
+        assert!(got.iter().filter(|s| s.is_thin(0.004)).count() > 100);
     }
 }

@@ -476,6 +476,17 @@ impl StemExtractor {
 
     /// Step C's choice from `c`: the searchable `P_d1` point within `d_adj` of the highest
     /// gain `>= g_th` (lowest index among equal gains; independent of the query's order).
+    ///
+    /// "Within `d_adj`" is the radius query's own test (`KdIndex::within` at `to32(c)`, radius
+    /// `d_adj as f32`: `f32` `(dx^2 + dy^2) + dz^2 <= r^2`, `dx = p - q`), applied here to the
+    /// points of a smaller query: a point with a positive gain is at an angle below `psi_th`
+    /// from the vertical above `c` and within `d_adj`, i.e. in the spherical sector of radius
+    /// `d_adj` and half-angle `psi_th`, which lies inside the sphere through `c` centred
+    /// `h = d_adj / (2 cos psi_th)` above it (`|p - (c + h z)|^2 = rho^2 - 2 rho h cos(phi)
+    /// + h^2 <= h^2` for `rho <= d_adj`, `phi <= psi_th`). That sphere (radius padded by 1% +
+    /// 1 um for rounding; for `psi_th = 45 deg` a third of the volume) is searched when
+    /// `psi_th <= 60 deg` (then `h <= d_adj`), else the `d_adj` sphere itself. Points with zero
+    /// gain are never chosen, so the choice is the same as over the whole `d_adj` query.
     fn step(
         &self,
         index: &SeaIndex,
@@ -485,8 +496,27 @@ impl StemExtractor {
     ) -> Option<usize> {
         let cfg = &self.cfg;
         let pts = index.d1.points();
+        let q = to32(c);
+        let r = d_adj_m as f32;
+        let r2 = r * r;
+        let th = cfg.psi_th_deg.to_radians();
+        let (qs, rs) = if th > 0.0 && th.cos() >= 0.5 {
+            let h = d_adj_m / (2.0 * th.cos());
+            (
+                to32(&(c + Vector3::new(0.0, 0.0, h))),
+                (h * 1.01 + 1e-6) as f32,
+            )
+        } else {
+            (q, r)
+        };
         nbrs.clear();
-        index.kd.within(&to32(c), d_adj_m as f32, nbrs);
+        index.kd.within_each(&qs, rs, |j| {
+            let p = &pts[j];
+            let (dx, dy, dz) = (p.x - q.x, p.y - q.y, p.z - q.z);
+            if (dx * dx + dy * dy) + dz * dz <= r2 {
+                nbrs.push(j);
+            }
+        });
         let mut best: Option<usize> = None;
         let mut best_g = 0.0;
         for &j in nbrs.iter() {
@@ -807,14 +837,24 @@ mod tests {
             },
             1,
         );
-        let ex = StemExtractor::default();
-        let index = SeaIndex::build(&p.cloud, &ex.cfg).unwrap();
-        for d_adj in [0.02, 0.035, 0.07] {
+        let index = SeaIndex::build(&p.cloud, &SeaConfig::default()).unwrap();
+        // psi_th 45 and 30 deg search the sector's sphere, 70 deg the d_adj sphere.
+        for (psi, d_adj) in [
+            (45.0, 0.02),
+            (45.0, 0.035),
+            (45.0, 0.07),
+            (30.0, 0.03),
+            (70.0, 0.03),
+        ] {
+            let ex = StemExtractor::new(SeaConfig {
+                psi_th_deg: psi,
+                ..SeaConfig::default()
+            });
             let got = ex.extract_metered(&index, d_adj, &mut Budget::UNLIMITED.start());
             let want: Vec<StemCandidate> = (0..index.start_points.len())
                 .map(|m| chain_unmemoized(&ex, &index, m, d_adj))
                 .collect();
-            assert_eq!(got.candidates, want, "d_adj {d_adj}");
+            assert_eq!(got.candidates, want, "psi_th {psi} d_adj {d_adj}");
             assert!(want.iter().filter(|c| c.chain.len() > 5).count() > 10);
         }
     }

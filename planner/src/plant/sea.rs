@@ -452,21 +452,27 @@ impl StemExtractor {
             Some(&j) => densify_stamped(&[*s, pts[j]], pts, &index.kd, cfg.d_ip_m, None, nbrs),
             None => Vec::new(),
         };
-        for w in chain.windows(2) {
-            let hits = memo.hits[w[0]].get_or_init(|| {
-                densify_stamped(
-                    &[pts[w[0]], pts[w[1]]],
-                    pts,
-                    &index.kd,
-                    cfg.d_ip_m,
-                    None,
-                    &mut Vec::new(),
-                )
-                .into_iter()
-                .map(|q| q as u32)
-                .collect()
-            });
-            dense.extend(hits.iter().map(|&q| q as usize));
+        let segs: Vec<&[u32]> = chain
+            .windows(2)
+            .map(|w| {
+                &**memo.hits[w[0]].get_or_init(|| {
+                    densify_stamped(
+                        &[pts[w[0]], pts[w[1]]],
+                        pts,
+                        &index.kd,
+                        cfg.d_ip_m,
+                        None,
+                        nbrs,
+                    )
+                    .into_iter()
+                    .map(|q| q as u32)
+                    .collect()
+                })
+            })
+            .collect();
+        dense.reserve(segs.iter().map(|h| h.len()).sum::<usize>() + chain.len());
+        for h in segs {
+            dense.extend(h.iter().map(|&q| q as usize));
         }
         dense.extend_from_slice(&chain);
         dense.sort_unstable();

@@ -651,37 +651,41 @@ fn prefilter_block(
     sy.clear();
     sz.clear();
     st.clear();
-    let mut near = [0u32; SCAN_CHUNK];
+    let (mut near, mut far) = ([0u32; SCAN_CHUNK], [0u32; SCAN_CHUNK]);
     let [ox, oy, oz] = o;
     g.for_runs(of, r_out, |s, e| {
         let (xs, ys, zs) = (&g.x[s..e], &g.y[s..e], &g.z[s..e]);
         for base in (0..xs.len()).step_by(SCAN_CHUNK) {
-            // Branch-free pass: the points within the scan radius, compacted into `near`.
-            let mut m = 0;
+            // Branch-free pass: the core points compacted into `near`, the shell points into
+            // `far`.
+            let (mut mc, mut ms) = (0, 0);
             for k in base..(base + SCAN_CHUNK).min(xs.len()) {
                 let (dx, dy, dz) = (xs[k] - ox, ys[k] - oy, zs[k] - oz);
-                near[m] = k as u32;
-                m += (dx * dx + dy * dy + dz * dz <= scan32) as usize;
+                let d2 = dx * dx + dy * dy + dz * dz;
+                near[mc] = k as u32;
+                far[ms] = k as u32;
+                let in_core = d2 <= core32;
+                mc += in_core as usize;
+                ms += (!in_core & (d2 <= scan32)) as usize;
             }
-            for &k in &near[..m] {
+            for &k in &near[..mc] {
                 let k = k as usize;
-                let (dx, dy, dz) = (xs[k] - ox, ys[k] - oy, zs[k] - oz);
-                if dx * dx + dy * dy + dz * dz <= core32 {
-                    core.add(
-                        xs[k] as f64 - of[0],
-                        ys[k] as f64 - of[1],
-                        zs[k] as f64 - of[2],
-                    );
-                } else {
-                    sx.push(xs[k]);
-                    sy.push(ys[k]);
-                    sz.push(zs[k]);
-                    st.push(moment_terms(
-                        xs[k] as f64 - of[0],
-                        ys[k] as f64 - of[1],
-                        zs[k] as f64 - of[2],
-                    ));
-                }
+                core.add(
+                    xs[k] as f64 - of[0],
+                    ys[k] as f64 - of[1],
+                    zs[k] as f64 - of[2],
+                );
+            }
+            for &k in &far[..ms] {
+                let k = k as usize;
+                sx.push(xs[k]);
+                sy.push(ys[k]);
+                sz.push(zs[k]);
+                st.push(moment_terms(
+                    xs[k] as f64 - of[0],
+                    ys[k] as f64 - of[1],
+                    zs[k] as f64 - of[2],
+                ));
             }
         }
     });
@@ -698,20 +702,18 @@ fn prefilter_block(
         let mut mo = core;
         let mut count = 0;
         for base in (0..sx.len()).step_by(SCAN_CHUNK) {
-            // Branch-free pass: the shell points within `hi32` of `q`, compacted into `near`.
+            // Branch-free pass: the shell points within `lo32` of `q` (in `S`) compacted into
+            // `near`, those within `hi32` counted.
             let mut m = 0;
             for j in base..(base + SCAN_CHUNK).min(sx.len()) {
                 let (dx, dy, dz) = (sx[j] - qx, sy[j] - qy, sz[j] - qz);
+                let d2 = dx * dx + dy * dy + dz * dz;
                 near[m] = j as u32;
-                m += (dx * dx + dy * dy + dz * dz <= hi32) as usize;
+                m += (d2 <= lo32) as usize;
+                count += (d2 <= hi32) as usize;
             }
-            count += m;
             for &j in &near[..m] {
-                let j = j as usize;
-                let (dx, dy, dz) = (sx[j] - qx, sy[j] - qy, sz[j] - qz);
-                if dx * dx + dy * dy + dz * dz <= lo32 {
-                    mo.add_terms(&st[j]);
-                }
+                mo.add_terms(&st[j as usize]);
             }
         }
         mo.n_up = core.n_s + count;
@@ -772,9 +774,9 @@ mod tests {
             * 1e3
     }
 
-    /// Exclusions and thread CPU time of each level on the issue-2 benchmark plant's real
-    /// fruit candidates (run with `cargo test --release -p planner --lib fruit_levels --
-    /// --ignored --nocapture`).
+    /// Exclusions of each level and wall time (best of rounds) on the issue-2 benchmark
+    /// plant's real fruit candidates (run with `cargo test --release -p planner --lib
+    /// fruit_levels -- --ignored --nocapture`; `FRUIT_CELLS=0.5,0.65` compares cell sizes).
     #[test]
     #[ignore]
     fn fruit_levels() {
@@ -830,7 +832,7 @@ mod tests {
             t_without = t_without.min(cpu_ms() - t);
             assert_eq!(with, without);
         }
-        eprintln!("detect_fruits, calling thread CPU ms (the fits run on up to 2 threads): {t_with:.2} (without pre-filter {t_without:.2})");
+        eprintln!("detect_fruits, wall ms (up to 2 threads): {t_with:.2} (without pre-filter {t_without:.2})");
     }
 
     /// Timing of the pre-filter against the exact fits it saves, every `P_d1` point of the

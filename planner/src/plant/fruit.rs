@@ -145,10 +145,14 @@ fn detect_fruits_with(
     #[cfg(test)]
     tests::capture(points, candidates);
     let mut ok = vec![false; points.len()];
+    let mut repeated = false;
     for &i in candidates {
+        repeated |= ok[i];
         ok[i] = true;
     }
-    let grid = prefilter
+    // The pre-filter's sets hold each candidate once, as the fit's neighbourhood does (a
+    // candidate listed twice would enter them twice): without it when one is.
+    let grid = (prefilter && !repeated)
         .then(|| CandidateGrid::build(points, candidates, cfg.fit_radius_m))
         .flatten();
     let v = |p: &Point3<f32>| Vector3::new(p.x as f64, p.y as f64, p.z as f64);
@@ -1029,6 +1033,14 @@ mod tests {
             // Same cloud in millimetres: the bounds scale.
             let mm: Vec<Point3<f32>> = pts.iter().map(|p| p * 1000.0).collect();
             let cm = check_prefilter(&mm, &cand, &cfg.scaled(1000.0));
+            if seed == 1 {
+                // Candidates listed twice (twice the votes) skip the pre-filter.
+                let kd = KdIndex::build(&pts);
+                let twice: Vec<usize> = cand.iter().chain(&cand[3000..]).copied().collect();
+                let with = detect_fruits_with(&pts, &kd, &twice, &cfg, true);
+                assert_eq!(with, detect_fruits_with(&pts, &kd, &twice, &cfg, false));
+                assert_eq!(with.len(), 1);
+            }
             assert!(cm[1] > 0 && cm[1] + cm[2] > 3000, "{cm:?}");
             (0..3).for_each(|k| total[k] += c[k]);
         }

@@ -50,10 +50,11 @@ pub fn summary_line(run: &RunReport, report_path: &std::path::Path) -> String {
     let mut s = format!("done: {done}/{} plants ok", run.plants.len());
     if let Some(a) = &run.accuracy {
         s.push_str(&format!(
-            " | median height error {} | nodes exact {} (mean |err| {}) | organ labels {} | eta_sp>=0.85 {}",
+            " | median height error {} | nodes exact {} (mean |err| {}; every node in view on {}) | organ labels {} | eta_sp>=0.85 {}",
             opt(a.median_height_error_m, |v| format!("{:.1} mm", v * 1e3)),
             opt(a.nodes_exact_frac, |v| format!("{:.0}%", v * 100.0)),
             opt(a.nodes_abs_error_mean, |v| format!("{v:.2}")),
+            opt(a.nodes_all_seen_frac, |v| format!("{:.0}%", v * 100.0)),
             opt(a.organ_accuracy_mean, |v| format!("{:.1}%", v * 100.0)),
             opt(a.eta_sp_ok_frac, |v| format!("{:.0}%", v * 100.0)),
         ));

@@ -214,6 +214,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                         height_m: t.height_m,
                         nodes: t.nodes as u32,
                         leaf_count: t.leaf_count as u32,
+                        nodes_seen: None,
                     },
                 )
             })

@@ -91,6 +91,11 @@ pub struct PlantRecord {
     /// Fraction of `P_global` points whose predicted organ label equals the ground-truth label
     /// carried by the frames (simulation only).
     pub organ_accuracy: Option<f64>,
+    /// True nodes of this plant that put at least one petiole or leaf point into `P_global`
+    /// ([`visible_true_nodes`], simulation only): no node count from the scanned cloud can
+    /// reach the true count when this is below it.
+    #[serde(default)]
+    pub nodes_seen: Option<u32>,
     /// Cloud files written (relative to the run folder).
     pub clouds: Vec<String>,
     /// Frames the camera delivered with no points at all (a camera fault, not the §3.14
@@ -137,6 +142,30 @@ fn gt_class(l: u8) -> u8 {
     }
 }
 
+/// Ground-truth nodes visible in a cloud carrying simulation truth (`label` and `instance`
+/// columns, instance ids `(plant + 1) * 1000 + organ` as `hal::sim::PointTruth::instance_id`):
+/// the plant is the owner of most true stem points, and a node of it is visible when its
+/// petiole or its leaf has at least one point. `None` without stem truth.
+pub fn visible_true_nodes(labels: &[u8], instances: &[u32]) -> Option<u32> {
+    let mut stem_owner: BTreeMap<u32, u64> = BTreeMap::new();
+    for (l, t) in labels.iter().zip(instances) {
+        if *l == LABEL_STEM && *t != 0 {
+            *stem_owner.entry(t / 1000).or_default() += 1;
+        }
+    }
+    let own = stem_owner
+        .iter()
+        .max_by_key(|e| (*e.1, std::cmp::Reverse(*e.0)))
+        .map(|e| *e.0)?;
+    let nodes: std::collections::BTreeSet<u32> = labels
+        .iter()
+        .zip(instances)
+        .filter(|(l, t)| matches!(**l, LABEL_PETIOLE | LABEL_LEAF) && **t / 1000 == own)
+        .map(|(_, t)| t % 1000)
+        .collect();
+    Some(nodes.len() as u32)
+}
+
 /// Builds the record and writes the clouds.
 pub fn build(
     s: PlantSummary,
@@ -178,6 +207,7 @@ pub fn build(
         ended_s: s.ended.as_secs_f64(),
         n_global: 0,
         organ_accuracy: None,
+        nodes_seen: None,
         clouds: Vec::new(),
         empty_frames: 0,
         budget_exhausted: Vec::new(),
@@ -215,6 +245,10 @@ pub fn build(
                         .count();
                     rec.organ_accuracy = Some(ok as f64 / gt.len() as f64);
                 }
+                rec.nodes_seen = w
+                    .global
+                    .instances()
+                    .and_then(|ti| visible_true_nodes(gt, ti));
             }
         }
     } else if let Some(last) = w.rounds.last() {
@@ -274,5 +308,34 @@ fn write_plant_clouds(rec: &mut PlantRecord, w: &WorkspaceView, dir: &Path) {
                 rec.clouds.push(name("stem"));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::visible_true_nodes;
+    use planner::plant::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
+
+    #[test]
+    fn visible_true_nodes_counts_the_own_plants_organs_only() {
+        // Plant 2 (ids 3000 + organ) owns most stem points; plant 4's (5000 + organ) stem and
+        // leaf reach in. Own node 0 is seen through its petiole, node 4 through its leaf (both
+        // its petiole and leaf: still one node), node 7 through its leaf.
+        let pts = [
+            (LABEL_STEM, 3000),
+            (LABEL_STEM, 3000),
+            (LABEL_STEM, 5000),
+            (LABEL_PETIOLE, 3000),
+            (LABEL_LEAF, 3004),
+            (LABEL_PETIOLE, 3004),
+            (LABEL_LEAF, 3007),
+            (LABEL_LEAF, 5001),
+            (LABEL_OTHER, 0),
+        ];
+        let (l, i): (Vec<u8>, Vec<u32>) = pts.iter().copied().unzip();
+        assert_eq!(visible_true_nodes(&l, &i), Some(3));
+        // Without stem truth there is no plant to count for.
+        assert_eq!(visible_true_nodes(&l[3..], &i[3..]), None);
+        assert_eq!(visible_true_nodes(&[], &[]), None);
     }
 }

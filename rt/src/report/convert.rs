@@ -141,7 +141,10 @@ impl PlantReport {
                 rec.empty_frames
             );
         }
-        r.truth = truth;
+        r.truth = truth.map(|t| Truth {
+            nodes_seen: rec.nodes_seen.or(t.nodes_seen),
+            ..t
+        });
         r
     }
 }
@@ -175,6 +178,9 @@ impl AccuracySummary {
         let (mut nodes_ok, mut leaves_ok, mut eta_ok) = (0, 0, 0);
         let mut acc = Vec::new();
         let mut node_err = Vec::new();
+        // Plants with `truth.nodes_seen` known, those whose every node was seen, and the exact
+        // counts among the latter.
+        let (mut seen_known, mut all_seen, mut all_seen_ok) = (0, 0, 0);
         for p in &with {
             let t = p.truth.as_ref().unwrap_or_else(|| unreachable!());
             if let Some(h) = p.height_m {
@@ -182,6 +188,13 @@ impl AccuracySummary {
             }
             if p.nodes == Some(t.nodes) {
                 nodes_ok += 1;
+            }
+            if let Some(seen) = t.nodes_seen {
+                seen_known += 1;
+                if seen >= t.nodes {
+                    all_seen += 1;
+                    all_seen_ok += usize::from(p.nodes == Some(t.nodes));
+                }
             }
             if let Some(k) = p.nodes {
                 node_err.push(k.abs_diff(t.nodes) as f64);
@@ -208,6 +221,8 @@ impl AccuracySummary {
             nodes_exact_frac: frac(nodes_ok, n),
             nodes_abs_error_mean: (!node_err.is_empty())
                 .then(|| node_err.iter().sum::<f64>() / node_err.len() as f64),
+            nodes_all_seen_frac: frac(all_seen, seen_known),
+            nodes_exact_all_seen_frac: frac(all_seen_ok, all_seen),
             leaf_count_exact_frac: frac(leaves_ok, n),
             organ_accuracy_mean: (!acc.is_empty())
                 .then(|| acc.iter().sum::<f64>() / acc.len() as f64),

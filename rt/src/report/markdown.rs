@@ -43,7 +43,7 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
     let _ = writeln!(s, "## Plants\n");
     let truth = run.plants.iter().any(|p| p.truth.is_some());
     if truth {
-        let _ = writeln!(s, "| plant | status | height m (truth) | nodes (truth) | leaves (truth) | eta_sp s1 -> final | stem score before -> after | views s1/s2 | organ labels |");
+        let _ = writeln!(s, "| plant | status | height m (truth) | nodes (truth, seen) | leaves (truth) | eta_sp s1 -> final | stem score before -> after | views s1/s2 | organ labels |");
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
     } else {
         let _ = writeln!(s, "| plant | status | height m | nodes | leaves | eta_sp s1 -> final | stem score before -> after | views s1/s2 |");
@@ -61,13 +61,14 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             let t = p.truth.as_ref();
             let _ = writeln!(
                 s,
-                "| {} | {} | {} ({}) | {} ({}) | {} ({}) | {} -> {} | {} -> {} | {}/{} | {} |",
+                "| {} | {} | {} ({}) | {} ({}, {}) | {} ({}) | {} -> {} | {} -> {} | {}/{} | {} |",
                 p.id,
                 status,
                 f3(p.height_m),
                 f3(t.map(|t| t.height_m)),
                 u(p.nodes),
                 u(t.map(|t| t.nodes)),
+                u(t.and_then(|t| t.nodes_seen)),
                 u(p.leaf_count),
                 u(t.map(|t| t.leaf_count)),
                 f3(p.eta_sp_stage1),
@@ -112,6 +113,16 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             a.nodes_abs_error_mean
                 .map_or("-".to_string(), |e| format!("{e:.2}"))
         );
+        if a.nodes_all_seen_frac.is_some() {
+            let _ = writeln!(
+                s,
+                "- plants with every true node in the merged cloud: {} (the bound on the exact \
+                 node count: a node never in view cannot be counted); node count exact among \
+                 them: {}",
+                pct(a.nodes_all_seen_frac),
+                pct(a.nodes_exact_all_seen_frac)
+            );
+        }
         let _ = writeln!(s, "- leaf count exact: {}", pct(a.leaf_count_exact_frac));
         let _ = writeln!(
             s,

@@ -59,6 +59,7 @@ fn plant(i: u32, truth: bool) -> PlantReport {
             height_m: 0.62,
             nodes: 7,
             leaf_count: if i == 0 { 8 } else { 9 },
+            nodes_seen: Some(if i == 0 { 6 } else { 7 }),
         });
         p.organ_accuracy = Some(0.96);
     }
@@ -166,6 +167,9 @@ fn accuracy_summary_counts_against_truth() {
     assert!((a.median_height_error_m.unwrap() - 0.0125).abs() < 1e-9);
     assert!((a.max_height_error_m.unwrap() - 0.020).abs() < 1e-9);
     assert_eq!(a.nodes_exact_frac, Some(1.0));
+    // plant 0 saw 6 of its 7 nodes, plant 1 all 7 (and counted them)
+    assert_eq!(a.nodes_all_seen_frac, Some(0.5));
+    assert_eq!(a.nodes_exact_all_seen_frac, Some(1.0));
     assert_eq!(a.leaf_count_exact_frac, Some(0.5));
     assert_eq!(a.eta_sp_ok_frac, Some(0.5));
     assert!(AccuracySummary::compute(&plants[2..], 0.85).is_none());

@@ -112,6 +112,10 @@ pub struct Truth {
     pub height_m: f64,
     pub nodes: u32,
     pub leaf_count: u32,
+    /// True nodes with at least one petiole or leaf point in the merged cloud: the most any
+    /// node count from the scans can find (the rest were never in view).
+    #[serde(default)]
+    pub nodes_seen: Option<u32>,
 }
 
 /// The optional downstream petiole approach (§7 "petiole cut trajectory").
@@ -227,6 +231,13 @@ pub struct AccuracySummary {
     /// Mean `|nodes - truth|` over the plants with a node count (how far off the misses are).
     #[serde(default)]
     pub nodes_abs_error_mean: Option<f64>,
+    /// Fraction of plants whose every true node was seen (`truth.nodes_seen == truth.nodes`):
+    /// the bound on `nodes_exact_frac` set by what the viewpoints saw.
+    #[serde(default)]
+    pub nodes_all_seen_frac: Option<f64>,
+    /// `nodes_exact_frac` over the plants whose every true node was seen (segmentation alone).
+    #[serde(default)]
+    pub nodes_exact_all_seen_frac: Option<f64>,
     pub leaf_count_exact_frac: Option<f64>,
     pub organ_accuracy_mean: Option<f64>,
     /// Fraction of plants with `eta_sp_final >= eta_sp_th`.

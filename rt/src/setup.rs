@@ -247,6 +247,11 @@ pub fn planner_settings(
         a.segment.axis_stem_max_cross_m = g.axis_stem_max_cross_m;
         a.segment.axis_stem_min_vertical = g.axis_stem_min_vertical;
         a.segment.node_join_m = g.node_join_m;
+        a.segment.node_merge_azimuth_deg = g.node_merge_azimuth_deg;
+        a.segment.node_pair_m = g.node_pair_m;
+        a.segment.leaf_split_tol_m = g.leaf_split_tol_m;
+        a.segment.leaf_split_min_points = g.leaf_split_min_points as usize;
+        a.segment.leaf_split_min_fraction = g.leaf_split_min_fraction;
     }
     let v = &p.viewpoints;
     let s1 = &cfg.stage1;

@@ -85,11 +85,14 @@ pub struct SegmentConfig {
     /// With `neighbour_stems_xy_m`: also give a neighbour the leaf clusters that hang from
     /// behind ([`super::ownership::OwnershipCues::opposed_droop`]: falling away from its stem,
     /// rising away from ours), attached or not, unless they touch a petiole or our stem's
-    /// `r_pet_l` shell. `false` (default) = only the two-cue rule for unattached clusters.
-    /// Measured on the simulated row (seeds 1-5, 40 plants): it sets aside most neighbour
-    /// clusters the two-cue rule keeps, but the node count's sum |error| grows 52 -> 65 (exact
-    /// 11 -> 7), because the count then shows its under-count (leaves of several nodes merged
-    /// into one cluster, nodes never seen), which the kept neighbour leaves had masked.
+    /// `r_pet_l` shell. `false` (default here; the rt config turns it on) = only the two-cue
+    /// rule for unattached clusters. Measured on the simulated row (seeds 1-5, 40 plants): alone
+    /// it sets aside most neighbour clusters the two-cue rule keeps, but the node count's sum
+    /// |error| grew 52 -> 65 (exact 11 -> 7), because the count then showed its under-count
+    /// (leaves of several nodes in one cluster), which the kept neighbour leaves had masked;
+    /// together with the blade split ([`Self::leaf_split_tol_m`]), the azimuth gate
+    /// ([`Self::node_merge_azimuth_deg`]) and the pairing ([`Self::node_pair_m`]) it is part of
+    /// the best set measured (issue 6 note; `config/default.toml`).
     pub neighbour_opposed_droop: bool,
     /// Not in the thesis: stem stretches SEA left out (hidden in one view, found too short, or
     /// below its lowest start point) are recovered from the stem axis fitted to the SEA stem
@@ -111,6 +114,28 @@ pub struct SegmentConfig {
     /// this distance (0.02 m, the leaf–petiole link `2 tol_org`): it is a piece of that node's blade (split by a fold or a hidden
     /// strip) or a neighbour's leaf lying on ours, not a node of its own. 0 = off.
     pub node_join_m: f64,
+    /// `Organs` rule, not in the thesis: two clusters attaching closer than
+    /// `node_min_separation_m` are one node only when they also leave the stem in the same
+    /// direction — the horizontal directions from the stem axis to their centroids within this
+    /// angle (a petiole and its leaf point the same way; the leaves of neighbouring nodes
+    /// alternate sides). A cluster whose centroid lies within `r_pet_l` of the axis has no
+    /// direction and merges by height alone. 180 = height alone (before).
+    pub node_merge_azimuth_deg: f64,
+    /// `Organs` rule, not in the thesis: a node with petioles but no leaf and a node with leaves
+    /// but no petiole are one node when a leaf point lies within this distance of the petiole's
+    /// distal end and the leaf lies out along it (the blade's base hidden, so the two never
+    /// touch). 0 = off.
+    pub node_pair_m: f64,
+    /// Not in the thesis: a leaf cluster (`tol_org`) that falls apart at this finer tolerance
+    /// into two or more parts of at least [`Self::leaf_split_min_points`] each is that many
+    /// blades touching (leaves of neighbouring nodes overlap within `tol_org`), and each such
+    /// part becomes a leaf cluster of its own; smaller parts go with the largest. 0 = off.
+    pub leaf_split_tol_m: f64,
+    /// Points (full-resolution weight) of a part for [`Self::leaf_split_tol_m`] to split.
+    pub leaf_split_min_points: usize,
+    /// ... and at least this fraction of the largest part (a lobe hanging on a thin neck of
+    /// one blade is small beside it; two touching blades are of a size).
+    pub leaf_split_min_fraction: f64,
 }
 
 /// Node count of §3.12.
@@ -183,6 +208,11 @@ impl Default for SegmentConfig {
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
             node_join_m: 0.02,
+            node_merge_azimuth_deg: 45.0,
+            node_pair_m: 0.05,
+            leaf_split_tol_m: 0.005,
+            leaf_split_min_points: 300,
+            leaf_split_min_fraction: 0.2,
         }
     }
 }
@@ -203,6 +233,8 @@ impl SegmentConfig {
             axis_stem_m: self.axis_stem_m * k,
             axis_stem_max_cross_m: self.axis_stem_max_cross_m * k,
             node_join_m: self.node_join_m * k,
+            node_pair_m: self.node_pair_m * k,
+            leaf_split_tol_m: self.leaf_split_tol_m * k,
             fruit: self.fruit.scaled(k),
             ..self.clone()
         }
@@ -430,8 +462,12 @@ pub fn segment_organs_indexed(
         }
     }
     let min = cfg.min_org_points as u64;
-    let mut organs = |set: &[usize]| -> Vec<OrganCluster> {
-        let mut cl: Vec<OrganCluster> = weighted_clusters(cloud, set, weights, cfg.tol_org_m, min)
+    let mut organs = |set: &[usize], split: bool| -> Vec<OrganCluster> {
+        let mut raw = weighted_clusters(cloud, set, weights, cfg.tol_org_m, min);
+        if split && cfg.leaf_split_tol_m > 0.0 {
+            raw = split_blades(cloud, weights, raw, cfg);
+        }
+        let mut cl: Vec<OrganCluster> = raw
             .into_iter()
             .map(|(indices, points)| organ(cloud, indices, points, &w))
             .collect();
@@ -444,8 +480,8 @@ pub fn segment_organs_indexed(
         }
         cl
     };
-    let petioles = organs(&pet);
-    let mut leaves = organs(&leaf);
+    let petioles = organs(&pet, false);
+    let mut leaves = organs(&leaf, true);
     let mut neighbour_leaves = Vec::new();
     // One tree over the petiole points for both users of "a leaf touching a petiole".
     let pet_index = (!cfg.neighbour_stems_xy_m.is_empty() || cfg.node_rule == NodeRule::Organs)
@@ -498,6 +534,42 @@ pub fn segment_organs_indexed(
         node_heights_m,
         node_organs,
     }
+}
+
+/// [`SegmentConfig::leaf_split_tol_m`]: splits every leaf cluster of `raw` (indices, weight)
+/// that falls apart at the finer tolerance into two or more parts of at least
+/// `leaf_split_min_points` and `leaf_split_min_fraction` of the largest; each such part is a
+/// cluster, the smaller parts join the largest.
+fn split_blades(
+    cloud: &Cloud,
+    weights: Option<&[u32]>,
+    raw: Vec<(Vec<usize>, u64)>,
+    cfg: &SegmentConfig,
+) -> Vec<(Vec<usize>, u64)> {
+    let big = cfg.leaf_split_min_points as u64;
+    let mut out = Vec::with_capacity(raw.len());
+    for (idx, w) in raw {
+        if w < 2 * big {
+            out.push((idx, w));
+            continue;
+        }
+        // Sorted by weight, largest first.
+        let parts = weighted_clusters(cloud, &idx, weights, cfg.leaf_split_tol_m, 1);
+        let big = big.max((cfg.leaf_split_min_fraction * parts[0].1 as f64).ceil() as u64);
+        let n_big = parts.iter().take_while(|p| p.1 >= big).count();
+        if n_big < 2 {
+            out.push((idx, w));
+            continue;
+        }
+        let mut blades: Vec<(Vec<usize>, u64)> = parts[..n_big].to_vec();
+        for (pi, pw) in &parts[n_big..] {
+            blades[0].0.extend_from_slice(pi);
+            blades[0].1 += pw;
+        }
+        blades[0].0.sort_unstable();
+        out.extend(blades);
+    }
+    out
 }
 
 /// Per leaf cluster: is it a neighbouring plant's ([`super::ownership`], any of
@@ -766,10 +838,39 @@ fn organ_nodes(
         })
         .collect();
     att.sort_by(|a, b| a.0.total_cmp(&b.0));
-    for w in att.windows(2) {
-        if w[1].0 - w[0].0 < cfg.node_min_separation_m {
-            let (a, b) = (find(&mut parent, w[0].1), find(&mut parent, w[1].1));
-            parent[a] = b;
+    if cfg.node_merge_azimuth_deg >= 180.0 {
+        for w in att.windows(2) {
+            if w[1].0 - w[0].0 < cfg.node_min_separation_m {
+                let (a, b) = (find(&mut parent, w[0].1), find(&mut parent, w[1].1));
+                parent[a] = b;
+            }
+        }
+    } else {
+        // Direction of each cluster's centroid from the axis (None: too close to have one).
+        let dir: Vec<Option<(f64, f64)>> = all
+            .iter()
+            .map(|c| {
+                let (x, y) = axis.at(c.centroid_m[2]);
+                let (dx, dy) = (c.centroid_m[0] - x, c.centroid_m[1] - y);
+                let r = dx.hypot(dy);
+                (r > cfg.r_pet_l_m).then(|| (dx / r, dy / r))
+            })
+            .collect();
+        let cos_max = cfg.node_merge_azimuth_deg.to_radians().cos();
+        for i in 0..att.len() {
+            for j in i + 1..att.len() {
+                if att[j].0 - att[i].0 >= cfg.node_min_separation_m {
+                    break;
+                }
+                let same_way = match (dir[att[i].1], dir[att[j].1]) {
+                    (Some(a), Some(b)) => a.0 * b.0 + a.1 * b.1 >= cos_max,
+                    _ => true,
+                };
+                if same_way {
+                    let (a, b) = (find(&mut parent, att[i].1), find(&mut parent, att[j].1));
+                    parent[a] = b;
+                }
+            }
         }
     }
     if cfg.node_join_m > 0.0 {
@@ -812,6 +913,9 @@ fn organ_nodes(
             }
         }
     }
+    if cfg.node_pair_m > 0.0 {
+        pair_petioles_with_leaves(pts, axis, &all, petioles.len(), &mut parent, find, cfg);
+    }
     let mut h: std::collections::BTreeMap<usize, NodeOrgans> = Default::default();
     for (k, c) in all.iter().enumerate() {
         let r = find(&mut parent, k);
@@ -833,6 +937,91 @@ fn organ_nodes(
     let mut v: Vec<NodeOrgans> = h.into_values().collect();
     v.sort_by(|a, b| a.height_m.total_cmp(&b.height_m));
     v
+}
+
+/// `node_pair_m` of the `Organs` rule: every node that has petioles but no leaf is paired with
+/// the nearest node that has leaves but no petiole, when one of its leaf points lies within
+/// `node_pair_m` of a petiole's distal end (its member farthest from the stem axis) and the
+/// leaf lies out along that petiole (the horizontal directions from the axis to the tip and to
+/// the leaf's centroid within 60 deg). Greedy by that distance (ties by node order); each node
+/// pairs once.
+fn pair_petioles_with_leaves(
+    pts: &[nalgebra::Point3<f32>],
+    axis: &StemAxis,
+    all: &[&OrganCluster],
+    n_petioles: usize,
+    parent: &mut [usize],
+    find: fn(&mut [usize], usize) -> usize,
+    cfg: &SegmentConfig,
+) {
+    let m = all.len();
+    let roots: Vec<usize> = (0..m).map(|k| find(parent, k)).collect();
+    let (mut has_pet, mut has_leaf) = (vec![false; m], vec![false; m]);
+    for k in 0..m {
+        if k < n_petioles {
+            has_pet[roots[k]] = true;
+        } else {
+            has_leaf[roots[k]] = true;
+        }
+    }
+    let horizontal = |p: &nalgebra::Point3<f32>| {
+        let (x, y) = axis.at(p.z as f64);
+        (p.x as f64 - x, p.y as f64 - y)
+    };
+    // Distal ends of the petioles of leafless nodes: (root, tip, horizontal direction).
+    let tips: Vec<(usize, nalgebra::Point3<f32>, (f64, f64))> = (0..n_petioles)
+        .filter(|&k| !has_leaf[roots[k]])
+        .filter_map(|k| {
+            let tip = all[k]
+                .indices
+                .iter()
+                .map(|&i| pts[i])
+                .filter(|p| p.coords.iter().all(|c| c.is_finite()))
+                .max_by(|a, b| {
+                    let (ha, hb) = (horizontal(a), horizontal(b));
+                    ha.0.hypot(ha.1).total_cmp(&hb.0.hypot(hb.1))
+                })?;
+            Some((roots[k], tip, horizontal(&tip)))
+        })
+        .collect();
+    let mut cand: Vec<(f32, usize, usize)> = Vec::new();
+    let max2 = (cfg.node_pair_m * cfg.node_pair_m) as f32;
+    for k in n_petioles..m {
+        let r = roots[k];
+        if has_pet[r] {
+            continue;
+        }
+        let c = all[k].centroid_m;
+        let (cx, cy) = axis.at(c[2]);
+        let dir_leaf = (c[0] - cx, c[1] - cy);
+        for &(pr, tip, dir_tip) in &tips {
+            let cos = (dir_leaf.0 * dir_tip.0 + dir_leaf.1 * dir_tip.1)
+                / (dir_leaf.0.hypot(dir_leaf.1) * dir_tip.0.hypot(dir_tip.1));
+            // NaN (a direction of zero length) is no match either.
+            if cos.is_nan() || cos < 0.5 {
+                continue;
+            }
+            let d2 = all[k]
+                .indices
+                .iter()
+                .map(|&i| (pts[i] - tip).norm_squared())
+                .fold(f32::INFINITY, f32::min);
+            if d2 <= max2 {
+                cand.push((d2, pr, r));
+            }
+        }
+    }
+    cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut used = vec![false; m];
+    for (_, pr, lr) in cand {
+        if used[pr] || used[lr] {
+            continue;
+        }
+        used[pr] = true;
+        used[lr] = true;
+        let (a, b) = (find(parent, pr), find(parent, lr));
+        parent[a] = b;
+    }
 }
 
 /// Sorts `h` and merges runs whose consecutive gaps are below `sep` (mean of each run).

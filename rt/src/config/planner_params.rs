@@ -271,8 +271,8 @@ pub struct SegmentationConfig {
     pub neighbour_stems_xy_m: Vec<[f64; 2]>,
     /// Also give a neighbour the leaves that hang from behind (fall away from its stem, rise
     /// away from ours), attached or not, unless they touch a petiole or our stem's shell
-    /// (`planner::plant::ownership::OwnershipCues::opposed_droop`). Off by default: see
-    /// `planner::plant::segment::SegmentConfig::neighbour_opposed_droop` for why.
+    /// (`planner::plant::ownership::OwnershipCues::opposed_droop`); see
+    /// `planner::plant::segment::SegmentConfig::neighbour_opposed_droop` for the measurements.
     pub neighbour_opposed_droop: bool,
     /// Stem stretches SEA left out: points within this horizontal distance of the stem axis
     /// whose neighbourhood is an upright tube are stem (not in the thesis,
@@ -286,6 +286,21 @@ pub struct SegmentationConfig {
     /// nearest petiole / attached cluster within this (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::node_join_m`). 0 = off.
     pub node_join_m: f64,
+    /// Organs rule: attachments closer than `node_min_separation_m` merge only when their
+    /// directions from the stem are within this angle (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::node_merge_azimuth_deg`). 180 = height alone.
+    pub node_merge_azimuth_deg: f64,
+    /// Organs rule: a leafless petiole node and a petiole-less leaf node within this of the
+    /// petiole's distal end, out along it, are one node (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::node_pair_m`). 0 = off.
+    pub node_pair_m: f64,
+    /// A leaf cluster that falls apart at this finer tolerance into parts of at least
+    /// `leaf_split_min_points` is that many blades (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::leaf_split_tol_m`). 0 = off.
+    pub leaf_split_tol_m: f64,
+    pub leaf_split_min_points: u32,
+    /// ... each at least this fraction of the largest part.
+    pub leaf_split_min_fraction: f64,
 }
 
 impl Default for SegmentationConfig {
@@ -307,11 +322,16 @@ impl Default for SegmentationConfig {
             petiole_attach_axis: true,
             fruit: FruitConfig::default(),
             neighbour_stems_xy_m: vec![[0.0, 0.20]],
-            neighbour_opposed_droop: false,
+            neighbour_opposed_droop: true,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
             node_join_m: 0.02,
+            node_merge_azimuth_deg: 45.0,
+            node_pair_m: 0.05,
+            leaf_split_tol_m: 0.005,
+            leaf_split_min_points: 300,
+            leaf_split_min_fraction: 0.2,
         }
     }
 }
@@ -444,6 +464,17 @@ impl PlannerConfig {
                 v.range_f("axis_stem_min_vertical", s.axis_stem_min_vertical, 0.0, 1.0);
             }
             v.range_f("node_join_m", s.node_join_m, 0.0, 0.5);
+            v.range_f("node_merge_azimuth_deg", s.node_merge_azimuth_deg, 0.0, 180.0);
+            v.range_f("node_pair_m", s.node_pair_m, 0.0, 0.5);
+            v.range_f("leaf_split_tol_m", s.leaf_split_tol_m, 0.0, 0.5);
+            v.range_f("leaf_split_min_fraction", s.leaf_split_min_fraction, 0.0, 1.0);
+            if s.leaf_split_tol_m > 0.0 && s.leaf_split_tol_m >= s.tol_org_m {
+                v.fail(
+                    "leaf_split_tol_m",
+                    s.leaf_split_tol_m,
+                    "must be below tol_org_m (a finer tolerance than the leaf clustering)",
+                );
+            }
             let f = &s.fruit;
             v.range_f("fruit.max_radius_m", f.max_radius_m, 0.0, 1.0);
             if f.max_radius_m > 0.0 {

@@ -12,6 +12,7 @@ use nalgebra::Isometry3;
 use planner::io::read_cloud_file;
 use planner::plant::pipeline::analyze;
 use planner::plant::{LABEL_LEAF, LABEL_OTHER, LABEL_PETIOLE, LABEL_STEM};
+use rt::planner_thread::record::own_plant;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -122,15 +123,7 @@ fn leaf_instance_agreement(
             *covers.entry(p).or_default() += 1;
         }
     }
-    // The plant the cloud is of: the owner of most true stem points (sim instance ids are
-    // `(plant + 1) * 1000 + organ`, `hal::sim::PointTruth::instance_id`).
-    let mut stem_owner: BTreeMap<u32, u64> = BTreeMap::new();
-    for (l, t) in truth_label.iter().zip(truth_inst) {
-        if *l == LABEL_STEM && *t != 0 {
-            *stem_owner.entry(t / 1000).or_default() += 1;
-        }
-    }
-    let own = stem_owner.iter().max_by_key(|e| *e.1).map(|e| *e.0);
+    let own = own_plant(truth_label, truth_inst);
     let foreign = t_total
         .keys()
         .filter(|t| own.is_some_and(|o| **t / 1000 != o))
@@ -143,18 +136,6 @@ fn leaf_instance_agreement(
         "predicted_leaves_merging": covers.values().filter(|&&k| k > 1).count(),
         "parts_per_true_leaf": parts.values().collect::<Vec<_>>(),
     })
-}
-
-/// The plant the cloud is of: the owner of most true stem points (sim instance ids are
-/// `(plant + 1) * 1000 + organ`, `hal::sim::PointTruth::instance_id`).
-fn own_plant(truth_label: &[u8], truth_inst: &[u32]) -> Option<u32> {
-    let mut stem_owner: std::collections::BTreeMap<u32, u64> = Default::default();
-    for (l, t) in truth_label.iter().zip(truth_inst) {
-        if *l == LABEL_STEM && *t != 0 {
-            *stem_owner.entry(t / 1000).or_default() += 1;
-        }
-    }
-    stem_owner.iter().max_by_key(|e| *e.1).map(|e| *e.0)
 }
 
 /// How the predicted nodes (`node_organs`: petiole / leaf instances per node) cover the true

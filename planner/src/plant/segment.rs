@@ -432,11 +432,7 @@ pub fn segment_organs_indexed(
         let use_axis = cfg.petiole_attach_axis;
         let d_att: Vec<f64> = if use_axis {
             (0..n)
-                .map(|i| {
-                    let p = pts[i];
-                    let (x, y) = axis.at(p.z as f64);
-                    dist[i].min((p.x as f64 - x).hypot(p.y as f64 - y))
-                })
+                .map(|i| dist[i].min(axis.radial_m(&pts[i])))
                 .collect()
         } else {
             dist.clone()
@@ -686,8 +682,7 @@ fn axis_stem_points<'a>(
             if in_stem[i] || !p.coords.iter().all(|c| c.is_finite()) {
                 return false;
             }
-            let (x, y) = axis.at(p.z as f64);
-            (p.x as f64 - x).hypot(p.y as f64 - y) <= cfg.axis_stem_m && upright_tube(i, &mut nbrs)
+            axis.radial_m(&p) <= cfg.axis_stem_m && upright_tube(i, &mut nbrs)
         })
         .collect()
 }
@@ -750,14 +745,22 @@ impl StemAxis {
     /// Height of the member of `c` nearest the axis (horizontally), if within `max_m`.
     fn attachment(&self, pts: &[nalgebra::Point3<f32>], c: &[usize], max_m: f64) -> Option<f64> {
         c.iter()
-            .map(|&i| {
-                let p = pts[i];
-                let (x, y) = self.at(p.z as f64);
-                ((p.x as f64 - x).hypot(p.y as f64 - y), p.z as f64)
-            })
+            .map(|&i| (self.radial_m(&pts[i]), pts[i].z as f64))
             .filter(|(r, _)| *r <= max_m)
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, z)| z)
+    }
+
+    /// Horizontal offset `(dx, dy)` of `(x, y, z)` from the axis at height `z`.
+    fn offset(&self, x: f64, y: f64, z: f64) -> (f64, f64) {
+        let (ax, ay) = self.at(z);
+        (x - ax, y - ay)
+    }
+
+    /// Horizontal distance of `p` from the axis at its height.
+    fn radial_m(&self, p: &nalgebra::Point3<f32>) -> f64 {
+        let (dx, dy) = self.offset(p.x as f64, p.y as f64, p.z as f64);
+        dx.hypot(dy)
     }
 }
 
@@ -791,6 +794,25 @@ impl PetioleIndex {
     fn nearest(&self, p: &nalgebra::Point3<f32>) -> Option<(usize, f32)> {
         self.kd.nearest_bulk(p).map(|(j, d)| (self.owner[j], d))
     }
+
+    /// The cluster nearest to any of the points `members` of `pts`, when within `max_m`:
+    /// `(cluster id, distance)`; the first member's answer wins a tie.
+    fn nearest_to(
+        &self,
+        pts: &[nalgebra::Point3<f32>],
+        members: &[usize],
+        max_m: f32,
+    ) -> Option<(usize, f32)> {
+        let mut best: Option<(usize, f32)> = None;
+        for &i in members {
+            if let Some((k, d)) = self.nearest(&pts[i]) {
+                if d <= max_m && best.is_none_or(|b| d < b.1) {
+                    best = Some((k, d));
+                }
+            }
+        }
+        best
+    }
 }
 
 /// The `Organs` node rule: connected groups of petiole and leaf clusters, ascending by height.
@@ -815,15 +837,7 @@ fn organ_nodes(
     let link = (2.0 * cfg.tol_org_m) as f32;
     if let Some(ix) = pet_index {
         for (l, c) in leaves.iter().enumerate() {
-            let mut best: Option<(usize, f32)> = None;
-            for &i in &c.indices {
-                if let Some((k, d)) = ix.nearest(&pts[i]) {
-                    if d <= link && best.is_none_or(|b| d < b.1) {
-                        best = Some((k, d));
-                    }
-                }
-            }
-            if let Some((k, _)) = best {
+            if let Some((k, _)) = ix.nearest_to(pts, &c.indices, link) {
                 let (a, b) = (find(&mut parent, k), find(&mut parent, petioles.len() + l));
                 parent[a] = b;
             }
@@ -850,8 +864,8 @@ fn organ_nodes(
         let dir: Vec<Option<(f64, f64)>> = all
             .iter()
             .map(|c| {
-                let (x, y) = axis.at(c.centroid_m[2]);
-                let (dx, dy) = (c.centroid_m[0] - x, c.centroid_m[1] - y);
+                let [cx, cy, cz] = c.centroid_m;
+                let (dx, dy) = axis.offset(cx, cy, cz);
                 let r = dx.hypot(dy);
                 (r > cfg.r_pet_l_m).then(|| (dx / r, dy / r))
             })
@@ -898,15 +912,7 @@ fn organ_nodes(
         if let Some(ix) = index {
             let join = cfg.node_join_m as f32;
             for k in (0..m).filter(|&k| !is_anchored[k]) {
-                let mut best: Option<(usize, f32)> = None;
-                for &i in &all[k].indices {
-                    if let Some((o, d)) = ix.nearest(&pts[i]) {
-                        if d <= join && best.is_none_or(|b| d < b.1) {
-                            best = Some((o, d));
-                        }
-                    }
-                }
-                if let Some((o, _)) = best {
+                if let Some((o, _)) = ix.nearest_to(pts, &all[k].indices, join) {
                     let (a, b) = (find(&mut parent, k), find(&mut parent, o));
                     parent[a] = b;
                 }
@@ -964,10 +970,7 @@ fn pair_petioles_with_leaves(
             has_leaf[roots[k]] = true;
         }
     }
-    let horizontal = |p: &nalgebra::Point3<f32>| {
-        let (x, y) = axis.at(p.z as f64);
-        (p.x as f64 - x, p.y as f64 - y)
-    };
+    let horizontal = |p: &nalgebra::Point3<f32>| axis.offset(p.x as f64, p.y as f64, p.z as f64);
     // Distal ends of the petioles of leafless nodes: (root, tip, horizontal direction).
     let tips: Vec<(usize, nalgebra::Point3<f32>, (f64, f64))> = (0..n_petioles)
         .filter(|&k| !has_leaf[roots[k]])
@@ -977,10 +980,7 @@ fn pair_petioles_with_leaves(
                 .iter()
                 .map(|&i| pts[i])
                 .filter(|p| p.coords.iter().all(|c| c.is_finite()))
-                .max_by(|a, b| {
-                    let (ha, hb) = (horizontal(a), horizontal(b));
-                    ha.0.hypot(ha.1).total_cmp(&hb.0.hypot(hb.1))
-                })?;
+                .max_by(|a, b| axis.radial_m(a).total_cmp(&axis.radial_m(b)))?;
             Some((roots[k], tip, horizontal(&tip)))
         })
         .collect();
@@ -991,9 +991,8 @@ fn pair_petioles_with_leaves(
         if has_pet[r] {
             continue;
         }
-        let c = all[k].centroid_m;
-        let (cx, cy) = axis.at(c[2]);
-        let dir_leaf = (c[0] - cx, c[1] - cy);
+        let [cx, cy, cz] = all[k].centroid_m;
+        let dir_leaf = axis.offset(cx, cy, cz);
         for &(pr, tip, dir_tip) in &tips {
             let cos = (dir_leaf.0 * dir_tip.0 + dir_leaf.1 * dir_tip.1)
                 / (dir_leaf.0.hypot(dir_leaf.1) * dir_tip.0.hypot(dir_tip.1));

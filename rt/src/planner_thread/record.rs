@@ -142,21 +142,27 @@ fn gt_class(l: u8) -> u8 {
     }
 }
 
-/// Ground-truth nodes visible in a cloud carrying simulation truth (`label` and `instance`
-/// columns, instance ids `(plant + 1) * 1000 + organ` as `hal::sim::PointTruth::instance_id`):
-/// the plant is the owner of most true stem points, and a node of it is visible when its
-/// petiole or its leaf has at least one point. `None` without stem truth.
-pub fn visible_true_nodes(labels: &[u8], instances: &[u32]) -> Option<u32> {
+/// The plant a cloud carrying simulation truth (`label` and `instance` columns, instance ids
+/// `(plant + 1) * 1000 + organ` as `hal::sim::PointTruth::instance_id`) is of: `plant + 1` of
+/// the owner of most true stem points (the lowest on a tie); `None` without stem truth.
+pub fn own_plant(labels: &[u8], instances: &[u32]) -> Option<u32> {
     let mut stem_owner: BTreeMap<u32, u64> = BTreeMap::new();
     for (l, t) in labels.iter().zip(instances) {
         if *l == LABEL_STEM && *t != 0 {
             *stem_owner.entry(t / 1000).or_default() += 1;
         }
     }
-    let own = stem_owner
+    stem_owner
         .iter()
         .max_by_key(|e| (*e.1, std::cmp::Reverse(*e.0)))
-        .map(|e| *e.0)?;
+        .map(|e| *e.0)
+}
+
+/// Ground-truth nodes visible in a cloud carrying simulation truth ([`own_plant`]): a node of
+/// the plant is visible when its petiole or its leaf has at least one point. `None` without
+/// stem truth.
+pub fn visible_true_nodes(labels: &[u8], instances: &[u32]) -> Option<u32> {
+    let own = own_plant(labels, instances)?;
     let nodes: std::collections::BTreeSet<u32> = labels
         .iter()
         .zip(instances)

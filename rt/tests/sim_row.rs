@@ -100,17 +100,7 @@ fn neighbour_stems_set_aside_only_other_plants_leaves() {
             let ib = b.instances().unwrap();
             let (tl, ti) = (t.labels().unwrap(), t.instances().unwrap());
             // This plant: the owner of most true stem points.
-            let mut stem_owner: HashMap<u32, usize> = HashMap::new();
-            for k in 0..tl.len() {
-                if tl[k] == planner::plant::LABEL_STEM {
-                    *stem_owner.entry(ti[k] / 1000).or_default() += 1;
-                }
-            }
-            let me = stem_owner
-                .into_iter()
-                .max_by_key(|e| e.1)
-                .expect("stem seen")
-                .0;
+            let me = rt::planner_thread::record::own_plant(tl, ti).expect("stem seen");
             // Per leaf cluster of the "off" run: truth owners, and whether "on" set it aside.
             let mut clusters: HashMap<u32, (HashMap<u32, usize>, bool)> = HashMap::new();
             for k in 0..la.len() {

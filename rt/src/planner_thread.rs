@@ -70,6 +70,8 @@ pub struct PlannerSettings {
     pub optimizer: OptimizerConfig,
     pub merge: merge::MergeSettings,
     pub k_vp: usize,
+    /// `[stage2] overhead_views` (`[]` = off).
+    pub overhead: Vec<planner::plant::OverheadView>,
     /// No-valid-stem policy of §3.15: treat `(h_stem_top, h_plant)` as one region.
     pub no_stem_one_region: bool,
     pub budgets: JobBudgets,
@@ -243,6 +245,7 @@ impl PlannerWorker {
             } => self.filter_and_merge(pool, frame, t_b_c, stage, view),
             Job::OcclusionCheck { round, .. } => self.occlusion(round),
             Job::RankViewpoints { round, seed, .. } => self.rank(round, seed),
+            Job::OverheadViews { seed, .. } => self.overhead(seed),
             Job::Segment { .. } => self.segment(),
             Job::PlanApproach { seed, .. } => self.plan_approach(seed),
             Job::FinishPlant { summary } => {
@@ -311,7 +314,7 @@ impl PlannerWorker {
                 stage1_stop = Some(Stage1Stop::HeightRate);
             }
         }
-        let planned = if stage == Stage::Stage2 {
+        let planned = if matches!(stage, Stage::Stage2 | Stage::Overhead) {
             ws.planned.get(view as usize).cloned()
         } else {
             None
@@ -461,6 +464,63 @@ impl PlannerWorker {
             quanta.max(1),
             Payload::Ranked {
                 n_candidates,
+                targets,
+            },
+        )
+    }
+
+    /// The overhead views (`planner::plant::overhead`) above the plant height measured so far
+    /// (Eq 6.20 on `P_global`), each with the first roll the arm reaches; the mission visits
+    /// them like Stage-2 targets (envelope-checked before each move).
+    fn overhead(&mut self, seed: Joints) -> (JobStatus, u64, Payload) {
+        let Some(ws) = &mut self.ws else {
+            return (JobStatus::Failed, 0, Payload::None);
+        };
+        let mut targets: heapless::Vec<(Joints, f32), MAX_TARGETS> = heapless::Vec::new();
+        ws.planned.clear();
+        let Some(h) = planner::plant::plant_height_above_root_m(&ws.global) else {
+            return (
+                JobStatus::Done,
+                1,
+                Payload::Ranked {
+                    n_candidates: 0,
+                    targets,
+                },
+            );
+        };
+        let views = planner::plant::overhead_viewpoints(h, &self.s.overhead);
+        let mut quanta = 1u64;
+        let mut seed_q = seed;
+        for (_, rolls) in &views {
+            for t_p_c in rolls {
+                quanta += 1;
+                let t_b_c = ws.t_b_p * t_p_c;
+                let flange = t_b_c * self.s.t_f_c.inverse();
+                if let Ok(sol) = self.ik.solve(&flange, &seed_q) {
+                    if targets.push((sol.q_rad, f32::NAN)).is_err() {
+                        break;
+                    }
+                    seed_q = sol.q_rad;
+                    ws.planned.push(ViewRecord {
+                        stage: Stage::Overhead,
+                        index: ws.planned.len() as u16,
+                        region_m: None,
+                        blocking_index: None,
+                        t_p_c: record::pose(t_p_c),
+                        n_frame: 0,
+                        n_filtered: 0,
+                        height_after_m: 0.0,
+                        rmsd_m: f64::NAN,
+                    });
+                    break;
+                }
+            }
+        }
+        (
+            JobStatus::Done,
+            quanta,
+            Payload::Ranked {
+                n_candidates: (views.len() * planner::plant::overhead::ROLLS) as u16,
                 targets,
             },
         )

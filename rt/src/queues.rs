@@ -37,6 +37,8 @@ pub type PlantIdx = u16;
 pub enum Stage {
     Stage1,
     Stage2,
+    /// The overhead views after the last Stage-2 round (`[stage2] overhead_views`).
+    Overhead,
 }
 
 /// Work for the planner thread.
@@ -78,6 +80,9 @@ pub enum Job {
         round: u8,
         seed: Joints,
     },
+    /// The configured overhead views (`planner::plant::overhead`) above the measured plant
+    /// height, with IK for each (first feasible roll), in configuration order.
+    OverheadViews { plant: PlantIdx, seed: Joints },
     /// Organ segmentation (§3.12) on the final cloud and stem.
     Segment { plant: PlantIdx },
     /// Closes the plant: writes clouds, emits the per-plant report to the report collector.
@@ -117,6 +122,7 @@ impl Job {
             Job::FilterAndMerge { .. } => JobKind::FilterAndMerge,
             Job::OcclusionCheck { .. } => JobKind::OcclusionCheck,
             Job::RankViewpoints { .. } => JobKind::RankViewpoints,
+            Job::OverheadViews { .. } => JobKind::OverheadViews,
             Job::Segment { .. } => JobKind::Segment,
             Job::FinishPlant { .. } => JobKind::FinishPlant,
         }
@@ -135,6 +141,7 @@ pub enum JobKind {
     Segment,
     FinishPlant,
     Approach,
+    OverheadViews,
 }
 
 /// How a plant ended (recorded reason for every failure branch, issue 6).

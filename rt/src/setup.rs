@@ -89,6 +89,7 @@ pub fn mission_params(
             config::RecoveryPolicy::EndMission => AfterFailure::EndMission,
         },
         n_round_max: cfg.stage2.n_round_max,
+        overhead_views: !cfg.stage2.overhead_views.is_empty(),
         motion_timeout: ms(w.motion_timeout.limit_ms),
         motion_timeout_reaction: reaction(w.motion_timeout.reaction),
         t_f_c,
@@ -290,6 +291,7 @@ pub fn planner_settings(
             min_pairs: 50,
         },
         k_vp: cfg.stage2.k_vp as usize,
+        overhead: cfg.stage2.overhead_views.clone(),
         no_stem_one_region: cfg.stage2.no_stem_policy == config::NoStemPolicy::OneRegion,
         budgets: JobBudgets {
             filter: b.filter_and_merge.to_budget(deterministic),

@@ -155,3 +155,56 @@ fn neighbour_stems_set_aside_only_other_plants_leaves() {
         "opposed droop adds nothing: {foreign_d}"
     );
 }
+
+/// `[stage2] overhead_views` (planner::plant::overhead): the same seeded row without and with
+/// one overhead view. With it, every phenotyped plant gets its overhead view as its last view
+/// (recorded as stage 3); on the first plant the Stage-1/2 views before it are the same as
+/// without (later plants see other sensor noise: the row's noise stream has moved on), and the
+/// merged clouds hold more of the plants' true nodes.
+#[test]
+fn overhead_views_come_last_and_add_hidden_nodes() {
+    use rt::queues::Stage;
+    let run = |views: Vec<planner::plant::OverheadView>, name: &str| {
+        let mut cfg = common::test_config(3, 4);
+        cfg.stage2.overhead_views = views;
+        common::run_quiet(cfg, common::out_dir(name), None)
+    };
+    let off = run(Vec::new(), "ov-off");
+    let view = planner::plant::OverheadView {
+        above_top_m: 0.2,
+        back_m: 0.1,
+        look_at_frac: 0.4,
+    };
+    let on = run(vec![view], "ov-on");
+    let key = |v: &rt::planner_thread::record::ViewRecord| (v.stage, v.index, v.n_filtered);
+    let (mut seen_off, mut seen_on) = (0, 0);
+    for (k, (a, b)) in off.records.iter().zip(&on.records).enumerate() {
+        assert_eq!(a.status, PlantStatus::Done);
+        assert_eq!(b.status, PlantStatus::Done);
+        assert!(a.views.iter().all(|v| v.stage != Stage::Overhead));
+        let last = b.views.last().expect("views");
+        assert_eq!(last.stage, Stage::Overhead, "plant {}: last view", b.plant);
+        assert!(
+            last.n_filtered > 0,
+            "plant {}: overhead view empty",
+            b.plant
+        );
+        assert_eq!(
+            b.views
+                .iter()
+                .filter(|v| v.stage == Stage::Overhead)
+                .count(),
+            1
+        );
+        if k == 0 {
+            let before: Vec<_> = b.views[..b.views.len() - 1].iter().map(key).collect();
+            let without: Vec<_> = a.views.iter().map(key).collect();
+            assert_eq!(before, without, "plant {}: the views before it", b.plant);
+            assert!(b.nodes_seen >= a.nodes_seen);
+        }
+        seen_off += a.nodes_seen.unwrap();
+        seen_on += b.nodes_seen.unwrap();
+    }
+    eprintln!("true nodes in the merged clouds: {seen_off} -> {seen_on}");
+    assert!(seen_on > seen_off, "the overhead view found no hidden node");
+}

@@ -13,6 +13,7 @@ pub mod headon;
 pub mod height;
 pub mod occlusion;
 pub mod optimizer;
+pub mod overhead;
 pub mod ownership;
 pub mod pipeline;
 pub mod scale;
@@ -42,6 +43,7 @@ pub use occlusion::{
     StemHistogram,
 };
 pub use optimizer::{rank_viewpoints, OptimizerConfig, RankedViewpoint};
+pub use overhead::{overhead_viewpoints, OverheadView};
 pub use pipeline::{analyze, analyze_rescaling, AnalyzeConfig, AnalyzeReport};
 pub use sea::{SeaConfig, SeaIndex, StemCandidate, StemExtractor, StemResult};
 pub use segment::{segment_organs, NodeRule, OrganCluster, SegmentConfig, Segmentation};

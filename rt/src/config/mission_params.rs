@@ -103,6 +103,9 @@ pub enum NoStemPolicy {
     StopAndFlag,
 }
 
+/// Most overhead views per plant (each gives at most one stage-2 target).
+pub const MAX_OVERHEAD_VIEWS: usize = 8;
+
 /// `[stage2]`: occlusion-driven re-planning, §3.15.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -112,6 +115,10 @@ pub struct Stage2Config {
     /// `K_vp`: viewpoints visited per region and round.
     pub k_vp: u32,
     pub no_stem_policy: NoStemPolicy,
+    /// Overhead views visited after the last round, before segmentation (not in the thesis;
+    /// `planner::plant::overhead`): cameras above the measured plant top looking down, for the
+    /// nodes whose organs point away from the aisle. `[]` = off (thesis).
+    pub overhead_views: Vec<planner::plant::OverheadView>,
 }
 
 impl Default for Stage2Config {
@@ -120,6 +127,7 @@ impl Default for Stage2Config {
             n_round_max: 3,
             k_vp: 2,
             no_stem_policy: NoStemPolicy::OneRegion,
+            overhead_views: Vec::new(),
         }
     }
 }
@@ -295,6 +303,27 @@ impl Stage2Config {
     pub(crate) fn validate(&self, v: &mut Validator) {
         v.range("n_round_max", self.n_round_max, 0, 100);
         v.range("k_vp", self.k_vp, 1, 64);
+        v.range(
+            "overhead_views (count)",
+            self.overhead_views.len(),
+            0,
+            MAX_OVERHEAD_VIEWS,
+        );
+        for (i, o) in self.overhead_views.iter().enumerate() {
+            v.range_f(
+                &format!("overhead_views[{i}].above_top_m"),
+                o.above_top_m,
+                0.05,
+                1.5,
+            );
+            v.range_f(&format!("overhead_views[{i}].back_m"), o.back_m, -0.6, 0.6);
+            v.range_f(
+                &format!("overhead_views[{i}].look_at_frac"),
+                o.look_at_frac,
+                0.0,
+                1.0,
+            );
+        }
     }
 }
 

@@ -225,6 +225,8 @@ pub struct BudgetConfig {
     pub finish_plant: JobBudget,
     /// Petiole approach planning (IK + envelope).
     pub approach: JobBudget,
+    /// Overhead view poses + IK.
+    pub overhead_views: JobBudget,
 }
 
 impl Default for BudgetConfig {
@@ -239,13 +241,14 @@ impl Default for BudgetConfig {
             segment: JobBudget::new(0, 5000),
             finish_plant: JobBudget::new(0, 5000),
             approach: JobBudget::new(0, 1000),
+            overhead_views: JobBudget::new(0, 300),
         }
     }
 }
 
 impl BudgetConfig {
     /// `(TOML key, budget)` for every job kind, in a fixed order.
-    pub fn entries(&self) -> [(&'static str, JobBudget); 9] {
+    pub fn entries(&self) -> [(&'static str, JobBudget); 10] {
         [
             ("begin_plant", self.begin_plant),
             ("ik", self.ik),
@@ -256,6 +259,7 @@ impl BudgetConfig {
             ("segment", self.segment),
             ("finish_plant", self.finish_plant),
             ("approach", self.approach),
+            ("overhead_views", self.overhead_views),
         ]
     }
 
@@ -272,6 +276,7 @@ impl BudgetConfig {
             K::Segment => self.segment,
             K::FinishPlant => self.finish_plant,
             K::Approach => self.approach,
+            K::OverheadViews => self.overhead_views,
         }
     }
 }

@@ -305,3 +305,25 @@ fn axis_stem_and_node_join_are_validated_and_reach_the_planner() {
     assert_eq!(d.analyze.segment.axis_stem_m, 0.015);
     assert_eq!(d.analyze.segment.node_join_m, 0.02);
 }
+
+#[test]
+fn overhead_views_are_validated_by_index() {
+    let e = err_of(
+        r#"
+[stage2]
+overhead_views = [{ above_top_m = 0.2, back_m = 0.1, look_at_frac = 0.4 }, { above_top_m = 0.0, back_m = 0.1, look_at_frac = 2.0 }]
+"#,
+    );
+    let keys = e.keys();
+    for k in [
+        "stage2.overhead_views[1].above_top_m",
+        "stage2.overhead_views[1].look_at_frac",
+    ] {
+        assert!(keys.contains(&k), "missing {k} in {e}");
+    }
+    assert!(!keys.iter().any(|k| k.contains("overhead_views[0]")), "{e}");
+    // An unknown field in a view is a parse error naming it.
+    let src = "[stage2]\noverhead_views = [{ above_top_m = 0.2, back_m = 0.1, look_at = 0.4 }]\n";
+    let msg = err_of(src).to_string();
+    assert!(msg.contains("look_at"), "{msg}");
+}

@@ -183,6 +183,10 @@ pub struct Mission {
     round: u8,
     targets: heapless::Vec<(Joints, f32), MAX_TARGETS>,
     target_i: usize,
+    /// The overhead views of this plant were planned (once per plant).
+    overhead_planned: bool,
+    /// `targets` are the overhead views: when they are done, segment (no further round).
+    overhead_visiting: bool,
     // safe stop
     safe_cause: SafeCause,
     fault_clear_since: Option<Duration>,
@@ -259,6 +263,8 @@ impl Mission {
             round: 0,
             targets: heapless::Vec::new(),
             target_i: 0,
+            overhead_planned: false,
+            overhead_visiting: false,
             safe_cause: SafeCause::Fault,
             fault_clear_since: None,
             tripped: None,
@@ -1039,7 +1045,7 @@ impl Mission {
             Phase::Stage1Capture | Phase::Stage2Capture => self.on_capture(now, io),
             Phase::Stage1Merge => self.on_stage1_merge(now, io),
             Phase::Occlusion => self.on_occlusion(now, io),
-            Phase::Stage2Rank => {
+            Phase::Stage2Rank | Phase::OverheadPlan => {
                 if let Some(r) = self.take_result(now) {
                     self.log_job(now, io, &r);
                     self.targets.clear();
@@ -1047,6 +1053,7 @@ impl Mission {
                         self.targets = targets;
                     }
                     self.target_i = 0;
+                    self.overhead_visiting = self.phase == Phase::OverheadPlan;
                     self.next_stage2_target(now, io);
                 }
             }
@@ -1594,6 +1601,8 @@ impl Mission {
             cp.t_b_p = Some(t_b_p);
             cp.workspace = true;
         }
+        self.overhead_planned = false;
+        self.overhead_visiting = false;
         let m = (std_m, samples);
         self.emit(
             io,
@@ -1695,7 +1704,13 @@ impl Mission {
                 } else {
                     self.target_i as u16
                 };
-                let stage = if stage1 { Stage::Stage1 } else { Stage::Stage2 };
+                let stage = if stage1 {
+                    Stage::Stage1
+                } else if self.overhead_visiting {
+                    Stage::Overhead
+                } else {
+                    Stage::Stage2
+                };
                 self.emit(
                     io,
                     Telemetry::Capture {
@@ -1904,6 +1919,12 @@ impl Mission {
             self.note(now, io, Note::EnvelopeSkip { view: v });
             self.target_i += 1;
         }
+        if self.overhead_visiting {
+            // The overhead views are the last views of the plant.
+            self.overhead_visiting = false;
+            self.start_segment(now, io);
+            return;
+        }
         // Round finished (§3.15: re-run the check).
         self.round += 1;
         if let Some(c) = &mut self.cur {
@@ -1987,8 +2008,16 @@ impl Mission {
         }
     }
 
+    /// Stage 2 is over: the overhead views first (once, when configured), then §3.12.
     fn start_segment(&mut self, now: Duration, io: &mut Io) {
         let Some(c) = self.cur else { return };
+        if self.p.overhead_views && !self.overhead_planned {
+            self.overhead_planned = true;
+            let seed = self.q_now();
+            self.submit(now, io, Job::OverheadViews { plant: c.idx, seed });
+            self.enter(now, io, Phase::OverheadPlan, Note::None);
+            return;
+        }
         self.submit(now, io, Job::Segment { plant: c.idx });
         self.enter(now, io, Phase::Segment, Note::None);
     }

@@ -78,6 +78,8 @@ pub struct MissionParams {
     pub after_plant_failure: AfterFailure,
     pub after_recovery: AfterFailure,
     pub n_round_max: u32,
+    /// Visit the overhead views (`[stage2] overhead_views`) after the last Stage-2 round.
+    pub overhead_views: bool,
     pub motion_timeout: Duration,
     pub motion_timeout_reaction: Reaction,
     pub t_f_c: Isometry3<f64>,

@@ -35,6 +35,9 @@ pub enum Phase {
     Stage2Move,
     Stage2Capture,
     Stage2Merge,
+    /// Overhead view poses + IK (planner job) after the last Stage-2 round; the views are then
+    /// visited through `Stage2Move` / `Stage2Capture` / `Stage2Merge`.
+    OverheadPlan,
     /// §3.12.
     Segment,
     /// Optional petiole approach (issue 6): plan (IK), stand-off, guarded touch, retreat.
@@ -92,7 +95,9 @@ impl Phase {
             ToQinit | Sweep | SweepStopping | PlanCloserView | ToCloserView | Averaging
             | BeginPlant | Relocate => PhaseGroup::Localization,
             Stage1Plan | Stage1Move | Stage1Capture | Stage1Merge => PhaseGroup::Stage1,
-            Occlusion | Stage2Rank | Stage2Move | Stage2Capture | Stage2Merge => PhaseGroup::Stage2,
+            Occlusion | Stage2Rank | Stage2Move | Stage2Capture | Stage2Merge | OverheadPlan => {
+                PhaseGroup::Stage2
+            }
             Segment => PhaseGroup::Segmentation,
             ApproachPlan | ApproachPre | ApproachTouch | ApproachRetreat => PhaseGroup::Approach,
             Report => PhaseGroup::Report,
@@ -123,6 +128,7 @@ impl Phase {
             Stage2Move => "stage2_move",
             Stage2Capture => "stage2_capture",
             Stage2Merge => "stage2_merge",
+            OverheadPlan => "overhead_plan",
             Segment => "segmentation",
             ApproachPlan => "approach_plan",
             ApproachPre => "approach_standoff",

@@ -108,6 +108,7 @@ impl PlantReport {
                 stage: match v.stage {
                     Stage::Stage1 => 1,
                     Stage::Stage2 => 2,
+                    Stage::Overhead => 3,
                 },
                 round: None,
                 index: v.index,

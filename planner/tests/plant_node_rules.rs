@@ -1,7 +1,8 @@
 //! Issue 6 node-count rules of the `Organs` node rule (not in the thesis, ALGORITHMS.md §3.12
 //! extended): the blade split (`leaf_split_tol_m`), the azimuth gate on attachment merging
 //! (`node_merge_azimuth_deg`) and the petiole–leaf pairing (`node_pair_m`), each on a small
-//! hand-built cloud where the rule's answer differs from the answer without it.
+//! hand-built cloud where the rule's answer differs from the answer without it; and the fruit-stalk
+//! rule (`fruit.stalk_m`).
 
 use nalgebra::Point3;
 use planner::plant::{segment_organs, SegmentConfig, Segmentation, LABEL_LEAF, LABEL_PETIOLE};
@@ -155,4 +156,103 @@ fn a_petiole_and_its_detached_blade_are_one_node() {
     let (pts, st) = build((0.025, 0.06));
     let aside = segment(pts, &st, &cfg);
     assert_eq!(aside.node_heights_m.len(), 2, "{:?}", aside.node_organs);
+}
+
+/// A tube of radius 1.2 mm from `a` to `b`.
+fn tube(pts: &mut Vec<Point3<f32>>, a: Point3<f32>, b: Point3<f32>) {
+    let d = b - a;
+    let len = d.norm();
+    let u = d / len;
+    let v = u.cross(&nalgebra::Vector3::z()).normalize();
+    let w = u.cross(&v);
+    let mut s = 0.0;
+    while s <= len {
+        for k in 0..6 {
+            let t = k as f32 * std::f32::consts::TAU / 6.0;
+            pts.push(a + u * s + (v * t.cos() + w * t.sin()) * 0.0012);
+        }
+        s += 0.001;
+    }
+}
+
+/// A sphere of radius `r` about `c`, sampled on a latitude-longitude grid at about `STEP_M`.
+fn sphere(pts: &mut Vec<Point3<f32>>, c: Point3<f32>, r: f32) {
+    let n_lat = (std::f32::consts::PI * r / STEP_M).ceil() as i32;
+    for i in 0..=n_lat {
+        let th = std::f32::consts::PI * i as f32 / n_lat as f32;
+        let ring = (std::f32::consts::TAU * r * th.sin() / STEP_M)
+            .ceil()
+            .max(1.0) as i32;
+        for j in 0..ring {
+            let ph = std::f32::consts::TAU * j as f32 / ring as f32;
+            pts.push(
+                c + nalgebra::Vector3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()) * r,
+            );
+        }
+    }
+}
+
+/// `fruit.stalk_m`: a fruit hangs from a thin stalk that leaves the stem like a petiole. With
+/// the rule the stalk is the fruit's (label other) and the plant has its one real node; without
+/// it the stalk is a petiole and a second node.
+#[test]
+fn a_fruit_stalk_is_not_a_node() {
+    let cfg = SegmentConfig::default();
+    assert!(cfg.fruit.stalk_m > 0.0 && cfg.fruit.max_radius_m > 0.0);
+    let mut off = cfg.clone();
+    off.fruit.stalk_m = 0.0;
+
+    let mut pts = Vec::new();
+    let st = stem(&mut pts);
+    // The real node: a petiole out along +x at z = 0.2 m and its blade at the tip.
+    petiole_along_x(&mut pts, 0.004, 0.06, 0.20);
+    disc(&mut pts, 0.09, 0.0, 0.20, 0.03);
+    // The fruit on the other side, its stalk from the stem at z = 0.37 m to the fruit's top.
+    let (c, r) = (Point3::new(-0.065f32, 0.0, 0.30), 0.035f32);
+    sphere(&mut pts, c, r);
+    let stalk_start = pts.len();
+    tube(
+        &mut pts,
+        Point3::new(-0.004, 0.0, 0.37),
+        Point3::new(-0.062, 0.0, 0.337),
+    );
+    let stalk: Vec<usize> = (stalk_start..pts.len()).collect();
+
+    let with = segment(pts.clone(), &st, &cfg);
+    let without = segment(pts, &st, &off);
+    assert_eq!(
+        with.fruits.len(),
+        1,
+        "the fruit is found: {:?}",
+        with.fruits
+    );
+    assert_eq!(without.fruits.len(), 1);
+    assert_eq!(
+        without.node_heights_m.len(),
+        2,
+        "{:?}",
+        without.node_heights_m
+    );
+    assert_eq!(without.petioles.len(), 2);
+    assert_eq!(with.node_heights_m.len(), 1, "{:?}", with.node_heights_m);
+    assert_eq!(with.petioles.len(), 1);
+    // Beyond the stem's shell (r_pet_l) the stalk is the fruit's.
+    let beyond: Vec<usize> = stalk
+        .iter()
+        .copied()
+        .filter(|&i| with.labels[i] != planner::plant::LABEL_STEM)
+        .collect();
+    assert!(beyond.len() * 2 > stalk.len());
+    // (A few points where the stalk meets the fruit are not thin: too few for a leaf.)
+    let other = beyond
+        .iter()
+        .filter(|&&i| with.labels[i] == planner::plant::LABEL_OTHER)
+        .count();
+    assert!(
+        other * 20 >= beyond.len() * 19,
+        "stalk other {other} of {}",
+        beyond.len()
+    );
+    assert!(beyond.iter().all(|&i| with.labels[i] != LABEL_PETIOLE));
+    assert!(beyond.iter().any(|&i| without.labels[i] == LABEL_PETIOLE));
 }

@@ -72,6 +72,12 @@ pub enum Note {
     /// The arm's status held a value no sane controller reports (`ArmState::out_of_range`: a
     /// joint beyond its limit, NaN / infinite): nothing moves on it (SafeStop until it clears).
     ArmOutOfRange,
+    /// The overhead views of the plant (`[stage2] overhead_views`): candidate poses (views x
+    /// rolls) and the views the arm reaches (IK), which it now visits.
+    OverheadViews {
+        candidates: u16,
+        reachable: u8,
+    },
 }
 
 /// One telemetry record.

@@ -28,6 +28,10 @@ pub struct FruitConfig {
     pub min_votes: usize,
     /// Points within this distance of a fruit's sphere surface are fruit (0.008 m).
     pub shell_m: f64,
+    /// A petiole cluster whose distal end (its member farthest from the stem axis) lies within
+    /// this of a detected fruit's sphere is that fruit's stalk (peduncle): label other, no node
+    /// (0.02 m; 0 = off). A tomato's truss stalk is thin and leaves the stem like a petiole.
+    pub stalk_m: f64,
 }
 
 impl Default for FruitConfig {
@@ -40,6 +44,7 @@ impl Default for FruitConfig {
             vote_tolerance_m: 0.007,
             min_votes: 30,
             shell_m: 0.008,
+            stalk_m: 0.02,
         }
     }
 }
@@ -54,6 +59,7 @@ impl FruitConfig {
             max_residual_m: self.max_residual_m * k,
             vote_tolerance_m: self.vote_tolerance_m * k,
             shell_m: self.shell_m * k,
+            stalk_m: self.stalk_m * k,
             ..*self
         }
     }

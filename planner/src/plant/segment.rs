@@ -476,8 +476,26 @@ pub fn segment_organs_indexed(
         }
         cl
     };
-    let petioles = organs(&pet, false);
+    let mut petioles = organs(&pet, false);
     let mut leaves = organs(&leaf, true);
+    if cfg.fruit.stalk_m > 0.0 && !fruits.is_empty() {
+        let (stalks, kept): (Vec<_>, Vec<_>) = std::mem::take(&mut petioles)
+            .into_iter()
+            .partition(|c| is_fruit_stalk(pts, &axis, c, &fruits, cfg.fruit.stalk_m));
+        for c in &stalks {
+            for &i in &c.indices {
+                labels[i] = LABEL_OTHER;
+                instances[i] = 0;
+            }
+        }
+        petioles = kept;
+        for (k, c) in petioles.iter_mut().enumerate() {
+            c.instance = k as u32 + 1;
+            for &i in &c.indices {
+                instances[i] = c.instance;
+            }
+        }
+    }
     let mut neighbour_leaves = Vec::new();
     // One tree over the petiole points for both users of "a leaf touching a petiole".
     let pet_index = (!cfg.neighbour_stems_xy_m.is_empty() || cfg.node_rule == NodeRule::Organs)
@@ -1143,6 +1161,32 @@ fn shape_petioles(
             }
         }
     }
+}
+
+/// `fruit.stalk_m`: the petiole cluster's member farthest from the stem axis (its distal end)
+/// lies within `stalk_m` of a detected fruit's sphere surface.
+fn is_fruit_stalk(
+    pts: &[nalgebra::Point3<f32>],
+    axis: &StemAxis,
+    c: &OrganCluster,
+    fruits: &[Fruit],
+    stalk_m: f64,
+) -> bool {
+    let Some(&tip) = c
+        .indices
+        .iter()
+        .max_by(|&&a, &&b| axis.radial_m(&pts[a]).total_cmp(&axis.radial_m(&pts[b])))
+    else {
+        return false;
+    };
+    let p = pts[tip];
+    fruits.iter().any(|f| {
+        let d = ((p.x as f64 - f.center_m[0]).powi(2)
+            + (p.y as f64 - f.center_m[1]).powi(2)
+            + (p.z as f64 - f.center_m[2]).powi(2))
+        .sqrt();
+        (d - f.radius_m).abs() <= stalk_m
+    })
 }
 
 fn organ(

@@ -483,6 +483,7 @@ impl PlannerConfig {
                 v.positive_f("fruit.max_residual_m", f.max_residual_m, 0.1);
                 v.positive_f("fruit.vote_tolerance_m", f.vote_tolerance_m, 0.5);
                 v.positive_f("fruit.shell_m", f.shell_m, 0.5);
+                v.range_f("fruit.stalk_m", f.stalk_m, 0.0, 0.2);
             }
         });
     }

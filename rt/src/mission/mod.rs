@@ -1049,11 +1049,28 @@ impl Mission {
                 if let Some(r) = self.take_result(now) {
                     self.log_job(now, io, &r);
                     self.targets.clear();
-                    if let Payload::Ranked { targets, .. } = r.payload {
+                    let mut candidates = 0;
+                    if let Payload::Ranked {
+                        targets,
+                        n_candidates,
+                    } = r.payload
+                    {
                         self.targets = targets;
+                        candidates = n_candidates;
                     }
                     self.target_i = 0;
                     self.overhead_visiting = self.phase == Phase::OverheadPlan;
+                    if self.overhead_visiting {
+                        let reachable = self.targets.len() as u8;
+                        self.note(
+                            now,
+                            io,
+                            Note::OverheadViews {
+                                candidates,
+                                reachable,
+                            },
+                        );
+                    }
                     self.next_stage2_target(now, io);
                 }
             }

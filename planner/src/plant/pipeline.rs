@@ -105,6 +105,13 @@ pub struct AnalyzeReport {
     pub points_d1: usize,
     /// `max_z - min_z` of the filtered cloud (Eq 6.20).
     pub height_m: f64,
+    /// Not in the thesis: the height above the root (`plant_height_above_root_m`) of the
+    /// filtered cloud without the leaves set aside as neighbouring plants' (`neighbour_leaves`)
+    /// whose highest point lies nearer a neighbour's stem than this plant's axis (x = y = 0): the
+    /// far-side row's taller plants reach over this one's top into the ROI. (A set-aside leaf
+    /// topping out on this plant's side still counts: when the rule errs on an own apex leaf,
+    /// the height keeps it.) `None` without a segmentation.
+    pub height_own_m: Option<f64>,
     pub stem: StemSummary,
     pub occluded_regions_m: Vec<[f64; 2]>,
     pub relevant_regions_m: Vec<[f64; 2]>,
@@ -258,9 +265,57 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.leaves = seg.leaves.iter().map(summary).collect();
     report.petioles = seg.petioles.iter().map(summary).collect();
     report.neighbour_leaves = seg.neighbour_leaves.iter().map(summary).collect();
+    report.height_own_m = height_without(
+        &work,
+        &index.map,
+        &seg.neighbour_leaves,
+        &index.d1,
+        &seg_cfg.neighbour_stems_xy_m,
+    );
     report.fruits = seg.fruits.clone();
     report.timings_ms.total = ms(t_all);
     report
+}
+
+/// [`AnalyzeReport::height_own_m`]: `max_z - min(min_z, 0)` over the points of `cloud` except
+/// those whose `P_d1` voxel (`map`) belongs to a cluster of `aside` whose highest voxel lies (in
+/// x/y) nearer one of `neighbours` than the axis x = y = 0. `None` when no point is left.
+fn height_without(
+    cloud: &Cloud,
+    map: &[u32],
+    aside: &[super::segment::OrganCluster],
+    d1: &Cloud,
+    neighbours: &[[f64; 2]],
+) -> Option<f64> {
+    let theirs = |x: f64, y: f64| {
+        let own2 = x * x + y * y;
+        neighbours
+            .iter()
+            .any(|n| (x - n[0]).powi(2) + (y - n[1]).powi(2) < own2)
+    };
+    let mut skip = vec![false; d1.len()];
+    for c in aside {
+        let top = c
+            .indices
+            .iter()
+            .filter_map(|&i| d1.points().get(i))
+            .max_by(|a, b| a.z.total_cmp(&b.z));
+        if top.is_some_and(|p| theirs(p.x as f64, p.y as f64)) {
+            for &i in &c.indices {
+                if let Some(s) = skip.get_mut(i) {
+                    *s = true;
+                }
+            }
+        }
+    }
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for (p, &m) in cloud.points().iter().zip(map) {
+        if m != u32::MAX && !skip.get(m as usize).copied().unwrap_or(false) {
+            lo = lo.min(p.z);
+            hi = hi.max(p.z);
+        }
+    }
+    (hi >= lo).then(|| (hi as f64) - (lo as f64).min(0.0))
 }
 
 /// Not in the thesis: [`analyze`] at `cfg.length_scale` and, while no stem is accepted (§3.9,
@@ -454,5 +509,47 @@ mod tests {
         }
         let want: Vec<u64> = plants.iter().map(|p| p.1).collect();
         assert_eq!(got, want);
+    }
+
+    /// `height_own_m`: a set-aside leaf topping out on the neighbour's side leaves the maximum;
+    /// one topping out on this plant's side does not; the root stays the floor.
+    #[test]
+    fn height_without_the_set_aside_leaves() {
+        use nalgebra::Point3;
+        let cloud = Cloud::from_points(vec![
+            Point3::new(0.0, 0.0, 0.02), // d1 0: stem base (above the root)
+            Point3::new(0.0, 0.0, 0.50), // d1 1: own top
+            Point3::new(0.0, 0.1, 0.70), // d1 2: a neighbour's leaf over the top
+            Point3::new(0.0, 0.1, 0.69), // d1 2
+            Point3::new(f32::NAN, 0.0, 0.9),
+        ]);
+        let map = [0, 1, 2, 2, u32::MAX];
+        let d1 = Cloud::from_points(vec![
+            Point3::new(0.0, 0.0, 0.02),
+            Point3::new(0.0, 0.0, 0.50),
+            Point3::new(0.0, 0.1, 0.695),
+        ]);
+        let leaf = super::super::segment::OrganCluster {
+            instance: 1,
+            indices: vec![2],
+            points: 2,
+            centroid_m: [0.0, 0.1, 0.695],
+            extent_m: [0.0; 3],
+        };
+        let nb = [[0.0, 0.2]];
+        let all = height_without(&cloud, &map, &[], &d1, &nb).unwrap();
+        assert!((all - 0.70).abs() < 1e-6, "{all}");
+        let own = height_without(&cloud, &map, std::slice::from_ref(&leaf), &d1, &nb).unwrap();
+        assert!((own - 0.50).abs() < 1e-6, "{own}");
+        // The same leaf on this plant's side of the gap (the neighbour far behind) still counts.
+        let far = height_without(
+            &cloud,
+            &map,
+            std::slice::from_ref(&leaf),
+            &d1,
+            &[[0.0, 0.5]],
+        );
+        assert!((far.unwrap() - 0.70).abs() < 1e-6);
+        assert_eq!(height_without(&cloud, &[u32::MAX; 5], &[], &d1, &nb), None);
     }
 }

@@ -236,6 +236,9 @@ pub fn build(
     if let Some(seg) = w.seg {
         rec.eta_sp_final = Some(seg.stem.eta_sp);
         rec.stem_score_final = Some(seg.stem.score);
+        if seg.height_own_m.is_some() {
+            rec.height_m = seg.height_own_m;
+        }
         rec.nodes = Some(seg.nodes);
         rec.leaf_count = Some(seg.leaves.len());
         rec.neighbour_leaves = Some(seg.neighbour_leaves.len());

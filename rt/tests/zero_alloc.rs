@@ -63,7 +63,8 @@ fn hook(start: bool) {
 
 #[test]
 fn rt_thread_makes_no_heap_allocation_during_a_whole_mission() {
-    let cfg = common::test_config(2, 7);
+    // With the overhead view, so that every mission state of the default config is covered.
+    let cfg = common::test_config_overhead(2, 7);
     let dir = common::out_dir("zero-alloc");
     let res = common::run_quiet(cfg, dir, Some(hook));
     // The mission really ran: plants were visited, thousands of ticks executed.
@@ -73,6 +74,13 @@ fn rt_thread_makes_no_heap_allocation_during_a_whole_mission() {
         2,
         "{:?}",
         res.records.iter().map(|r| r.status).collect::<Vec<_>>()
+    );
+    assert!(
+        res.records.iter().all(|r| r
+            .views
+            .iter()
+            .any(|v| v.stage == rt::queues::Stage::Overhead)),
+        "every plant got its overhead view"
     );
     // The counter itself works (allocations on this thread are not counted: flag off).
     let before = ALLOCS.load(Ordering::Relaxed);

@@ -43,15 +43,16 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
     let _ = writeln!(s, "## Plants\n");
     let truth = run.plants.iter().any(|p| p.truth.is_some());
     if truth {
-        let _ = writeln!(s, "| plant | status | height m (truth) | nodes (truth, seen) | leaves (truth) | eta_sp s1 -> final | stem score before -> after | views s1/s2 | organ labels |");
+        let _ = writeln!(s, "| plant | status | height m (truth) | nodes (truth, seen) | leaves (truth) | eta_sp s1 -> final | stem score before -> after | views s1/s2/top | organ labels |");
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
     } else {
-        let _ = writeln!(s, "| plant | status | height m | nodes | leaves | eta_sp s1 -> final | stem score before -> after | views s1/s2 |");
+        let _ = writeln!(s, "| plant | status | height m | nodes | leaves | eta_sp s1 -> final | stem score before -> after | views s1/s2/top |");
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     }
     for p in &run.plants {
         let s1 = p.viewpoints.iter().filter(|v| v.stage == 1).count();
         let s2 = p.viewpoints.iter().filter(|v| v.stage == 2).count();
+        let s3 = p.viewpoints.iter().filter(|v| v.stage == 3).count();
         let status = if p.status_detail.is_empty() {
             p.status.as_str().to_string()
         } else {
@@ -61,7 +62,7 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             let t = p.truth.as_ref();
             let _ = writeln!(
                 s,
-                "| {} | {} | {} ({}) | {} ({}, {}) | {} ({}) | {} -> {} | {} -> {} | {}/{} | {} |",
+                "| {} | {} | {} ({}) | {} ({}, {}) | {} ({}) | {} -> {} | {} -> {} | {}/{}/{} | {} |",
                 p.id,
                 status,
                 f3(p.height_m),
@@ -77,12 +78,13 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
                 f3(p.stem_score_after),
                 s1,
                 s2,
+                s3,
                 pct(p.organ_accuracy)
             );
         } else {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} -> {} | {} -> {} | {}/{} |",
+                "| {} | {} | {} | {} | {} | {} -> {} | {} -> {} | {}/{}/{} |",
                 p.id,
                 status,
                 f3(p.height_m),
@@ -93,7 +95,8 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
                 f3(p.stem_score_before),
                 f3(p.stem_score_after),
                 s1,
-                s2
+                s2,
+                s3
             );
         }
     }
@@ -209,6 +212,21 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             .collect();
         if !s2.is_empty() {
             let _ = writeln!(s, "- Stage-2 viewpoints: {}", s2.join(", "));
+        }
+        let top: Vec<String> = p
+            .viewpoints
+            .iter()
+            .filter(|v| v.stage == 3)
+            .map(|v| {
+                let c = v.camera_p_m;
+                format!(
+                    "camera ({:.2}, {:.2}, {:.2}) m ({} pts)",
+                    c[0], c[1], c[2], v.points
+                )
+            })
+            .collect();
+        if !top.is_empty() {
+            let _ = writeln!(s, "- overhead view: {}", top.join(", "));
         }
         for (kind, organs) in [("leaves", &p.leaves), ("petioles", &p.petioles)] {
             if organs.is_empty() {

@@ -47,6 +47,15 @@ fn plant(i: u32, truth: bool) -> PlantReport {
         blocking_index: Some(3.0),
         points: 1200,
     });
+    p.viewpoints.push(ViewpointReport {
+        stage: 3,
+        round: None,
+        index: 0,
+        region_m: None,
+        camera_p_m: [0.0, -0.1, 0.82],
+        blocking_index: None,
+        points: 900,
+    });
     p.phase_ms.insert("stage1".into(), 85_000.0);
     p.leaves.push(OrganReport {
         centroid_p_m: [0.05, -0.02, 0.3],
@@ -129,6 +138,11 @@ fn report_files_and_figures_are_written() {
     let md = std::fs::read_to_string(&files.markdown).unwrap();
     assert!(md.contains("| plant 0 | done | 0.615 (0.620)"), "{md}");
     assert!(md.contains("stem_hist_plant_0.png"));
+    assert!(md.contains("| 0/1/1 |"), "views s1/s2/top: {md}");
+    assert!(
+        md.contains("- overhead view: camera (0.00, -0.10, 0.82) m (900 pts)"),
+        "{md}"
+    );
     // report.json carries the issue-6 fields
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&files.json).unwrap()).unwrap();

@@ -117,7 +117,8 @@ pub struct Stage2Config {
     pub no_stem_policy: NoStemPolicy,
     /// Overhead views visited after the last round, before segmentation (not in the thesis;
     /// `planner::plant::overhead`): cameras above the measured plant top looking down, for the
-    /// nodes whose organs point away from the aisle. `[]` = off (thesis).
+    /// nodes whose organs point away from the aisle. Default: one view 0.2 m above the top,
+    /// 0.1 m towards the aisle, looking at 0.4 h (`config/default.toml`); `[]` = off (thesis).
     pub overhead_views: Vec<planner::plant::OverheadView>,
 }
 
@@ -127,7 +128,11 @@ impl Default for Stage2Config {
             n_round_max: 3,
             k_vp: 2,
             no_stem_policy: NoStemPolicy::OneRegion,
-            overhead_views: Vec::new(),
+            overhead_views: vec![planner::plant::OverheadView {
+                above_top_m: 0.2,
+                back_m: 0.1,
+                look_at_frac: 0.4,
+            }],
         }
     }
 }

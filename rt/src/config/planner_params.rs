@@ -320,7 +320,12 @@ impl Default for SegmentationConfig {
             node_attach_m: 0.03,
             node_min_separation_m: 0.025,
             petiole_attach_axis: true,
-            fruit: FruitConfig::default(),
+            // The mission merges several views, one from above, which thicken a fruit's shell:
+            // 0.0008 m (the planner's default, for single scans) misses them (issue-6 note).
+            fruit: FruitConfig {
+                max_residual_m: 0.001,
+                ..FruitConfig::default()
+            },
             neighbour_stems_xy_m: vec![[0.0, 0.20]],
             neighbour_opposed_droop: true,
             axis_stem_m: 0.015,

@@ -50,6 +50,14 @@ fn petiole_along_x(pts: &mut Vec<Point3<f32>>, x0: f32, x1: f32, z: f32) {
     }
 }
 
+/// The default config and a copy with one rule switched off by `off`.
+fn default_and_without(off: impl FnOnce(&mut SegmentConfig)) -> (SegmentConfig, SegmentConfig) {
+    let cfg = SegmentConfig::default();
+    let mut without = cfg.clone();
+    off(&mut without);
+    (cfg, without)
+}
+
 fn segment(pts: Vec<Point3<f32>>, stem: &[usize], cfg: &SegmentConfig) -> Segmentation {
     segment_organs(&Cloud::from_points(pts), stem, None, cfg)
 }
@@ -67,10 +75,8 @@ fn count(seg: &Segmentation, label: u8) -> usize {
 /// large one (under `leaf_split_min_fraction` of it) stays with it.
 #[test]
 fn touching_blades_split_and_a_small_lobe_does_not() {
-    let cfg = SegmentConfig::default();
+    let (cfg, off) = default_and_without(|c| c.leaf_split_tol_m = 0.0);
     assert!(cfg.leaf_split_tol_m > 0.0);
-    let mut off = cfg.clone();
-    off.leaf_split_tol_m = 0.0;
 
     let mut pts = Vec::new();
     let st = stem(&mut pts);
@@ -108,10 +114,8 @@ fn touching_blades_split_and_a_small_lobe_does_not() {
 /// `node_attach_m` of the axis) are two nodes with the azimuth gate, one by height alone.
 #[test]
 fn opposite_blades_at_one_height_are_two_nodes() {
-    let cfg = SegmentConfig::default();
+    let (cfg, by_height) = default_and_without(|c| c.node_merge_azimuth_deg = 180.0);
     assert!(cfg.node_merge_azimuth_deg < 180.0);
-    let mut by_height = cfg.clone();
-    by_height.node_merge_azimuth_deg = 180.0;
 
     let mut pts = Vec::new();
     let st = stem(&mut pts);
@@ -130,10 +134,8 @@ fn opposite_blades_at_one_height_are_two_nodes() {
 /// the side of the petiole's direction is not paired.
 #[test]
 fn a_petiole_and_its_detached_blade_are_one_node() {
-    let cfg = SegmentConfig::default();
+    let (cfg, off) = default_and_without(|c| c.node_pair_m = 0.0);
     assert!(cfg.node_pair_m > 0.03);
-    let mut off = cfg.clone();
-    off.node_pair_m = 0.0;
 
     let build = |blade_xy: (f32, f32)| {
         let mut pts = Vec::new();
@@ -197,10 +199,8 @@ fn sphere(pts: &mut Vec<Point3<f32>>, c: Point3<f32>, r: f32) {
 /// it the stalk is a petiole and a second node.
 #[test]
 fn a_fruit_stalk_is_not_a_node() {
-    let cfg = SegmentConfig::default();
+    let (cfg, off) = default_and_without(|c| c.fruit.stalk_m = 0.0);
     assert!(cfg.fruit.stalk_m > 0.0 && cfg.fruit.max_radius_m > 0.0);
-    let mut off = cfg.clone();
-    off.fruit.stalk_m = 0.0;
 
     let mut pts = Vec::new();
     let st = stem(&mut pts);

@@ -473,37 +473,28 @@ impl PlannerWorker {
     /// (Eq 6.20 on `P_global`), each with the first roll the arm reaches; the mission visits
     /// them like Stage-2 targets (envelope-checked before each move).
     fn overhead(&mut self, seed: Joints) -> (JobStatus, u64, Payload) {
-        let Some(ws) = &mut self.ws else {
+        let Some(ws) = &self.ws else {
             return (JobStatus::Failed, 0, Payload::None);
         };
+        let t_b_p = ws.t_b_p;
+        let views = planner::plant::plant_height_above_root_m(&ws.global)
+            .map(|h| planner::plant::overhead_viewpoints(h, &self.s.overhead))
+            .unwrap_or_default();
         let mut targets: heapless::Vec<(Joints, f32), MAX_TARGETS> = heapless::Vec::new();
-        ws.planned.clear();
-        let Some(h) = planner::plant::plant_height_above_root_m(&ws.global) else {
-            return (
-                JobStatus::Done,
-                1,
-                Payload::Ranked {
-                    n_candidates: 0,
-                    targets,
-                },
-            );
-        };
-        let views = planner::plant::overhead_viewpoints(h, &self.s.overhead);
+        let mut planned = Vec::new();
         let mut quanta = 1u64;
         let mut seed_q = seed;
         for (_, rolls) in &views {
             for t_p_c in rolls {
                 quanta += 1;
-                let t_b_c = ws.t_b_p * t_p_c;
-                let flange = t_b_c * self.s.t_f_c.inverse();
-                if let Ok(sol) = self.ik.solve(&flange, &seed_q) {
-                    if targets.push((sol.q_rad, f32::NAN)).is_err() {
-                        break;
-                    }
-                    seed_q = sol.q_rad;
-                    ws.planned.push(ViewRecord {
+                let Some(q) = self.ik_camera(&(t_b_p * t_p_c), &seed_q) else {
+                    continue;
+                };
+                if targets.push((q, f32::NAN)).is_ok() {
+                    seed_q = q;
+                    planned.push(ViewRecord {
                         stage: Stage::Overhead,
-                        index: ws.planned.len() as u16,
+                        index: planned.len() as u16,
                         region_m: None,
                         blocking_index: None,
                         t_p_c: record::pose(t_p_c),
@@ -512,9 +503,12 @@ impl PlannerWorker {
                         height_after_m: 0.0,
                         rmsd_m: f64::NAN,
                     });
-                    break;
                 }
+                break;
             }
+        }
+        if let Some(ws) = &mut self.ws {
+            ws.planned = planned;
         }
         (
             JobStatus::Done,

@@ -4,16 +4,8 @@ mod common;
 
 #[test]
 fn same_seed_virtual_clock_gives_byte_identical_flight_logs() {
-    let a = common::run_quiet(
-        common::test_config_overhead(2, 11),
-        common::out_dir("det-a"),
-        None,
-    );
-    let b = common::run_quiet(
-        common::test_config_overhead(2, 11),
-        common::out_dir("det-b"),
-        None,
-    );
+    let a = common::run_quiet(common::test_config(2, 11), common::out_dir("det-a"), None);
+    let b = common::run_quiet(common::test_config(2, 11), common::out_dir("det-b"), None);
     let la = std::fs::read(&a.log_path).unwrap();
     let lb = std::fs::read(&b.log_path).unwrap();
     assert!(la.len() > 10_000, "log has content: {} bytes", la.len());
@@ -45,11 +37,7 @@ fn same_seed_virtual_clock_gives_byte_identical_flight_logs() {
         lb.len()
     );
     // A different seed gives a different log (the check above is not vacuous).
-    let c = common::run_quiet(
-        common::test_config_overhead(2, 12),
-        common::out_dir("det-c"),
-        None,
-    );
+    let c = common::run_quiet(common::test_config(2, 12), common::out_dir("det-c"), None);
     let lc = std::fs::read(&c.log_path).unwrap();
     assert!(la != lc, "a different seed must change the log");
 }
@@ -57,7 +45,7 @@ fn same_seed_virtual_clock_gives_byte_identical_flight_logs() {
 #[test]
 fn replay_reproduces_the_report() {
     let dir = common::out_dir("replay");
-    let a = common::run_quiet(common::test_config_overhead(2, 5), dir.clone(), None);
+    let a = common::run_quiet(common::test_config(2, 5), dir.clone(), None);
     let out = rt::replay::replay(&a.log_path, &dir.join("replay"), true).expect("replay");
     assert_eq!(
         out.logged.plants, a.report.plants,

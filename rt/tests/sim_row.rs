@@ -174,12 +174,7 @@ fn overhead_views_come_last_and_add_hidden_nodes() {
         common::run_quiet(cfg, common::out_dir(name), None)
     };
     let off = run(Vec::new(), "ov-off");
-    let view = planner::plant::OverheadView {
-        above_top_m: 0.2,
-        back_m: 0.1,
-        look_at_frac: 0.4,
-    };
-    let on = run(vec![view], "ov-on");
+    let on = run(rt::config::Config::default().stage2.overhead_views, "ov-on");
     let key = |v: &rt::planner_thread::record::ViewRecord| (v.stage, v.index, v.n_filtered);
     let (mut seen_off, mut seen_on) = (0, 0);
     for (k, (a, b)) in off.records.iter().zip(&on.records).enumerate() {

@@ -63,8 +63,8 @@ fn hook(start: bool) {
 
 #[test]
 fn rt_thread_makes_no_heap_allocation_during_a_whole_mission() {
-    // With the overhead view, so that every mission state of the default config is covered.
-    let cfg = common::test_config_overhead(2, 7);
+    // The default config visits the overhead view: every mission state of it is covered.
+    let cfg = common::test_config(2, 7);
     let dir = common::out_dir("zero-alloc");
     let res = common::run_quiet(cfg, dir, Some(hook));
     // The mission really ran: plants were visited, thousands of ticks executed.

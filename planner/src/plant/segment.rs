@@ -468,12 +468,7 @@ pub fn segment_organs_indexed(
             .map(|(indices, points)| organ(cloud, indices, points, &w))
             .collect();
         cl.sort_by(|a, b| a.centroid_m[2].total_cmp(&b.centroid_m[2]));
-        for (k, c) in cl.iter_mut().enumerate() {
-            c.instance = k as u32 + 1;
-            for &i in &c.indices {
-                instances[i] = c.instance;
-            }
-        }
+        number_instances(&mut cl, &mut instances);
         cl
     };
     let mut petioles = organs(&pet, false);
@@ -489,12 +484,7 @@ pub fn segment_organs_indexed(
             }
         }
         petioles = kept;
-        for (k, c) in petioles.iter_mut().enumerate() {
-            c.instance = k as u32 + 1;
-            for &i in &c.indices {
-                instances[i] = c.instance;
-            }
-        }
+        number_instances(&mut petioles, &mut instances);
     }
     let mut neighbour_leaves = Vec::new();
     // One tree over the petiole points for both users of "a leaf touching a petiole".
@@ -514,12 +504,7 @@ pub fn segment_organs_indexed(
                 instances[i] = 0;
             }
         }
-        for (k, c) in leaves.iter_mut().enumerate() {
-            c.instance = k as u32 + 1;
-            for &i in &c.indices {
-                instances[i] = c.instance;
-            }
-        }
+        number_instances(&mut leaves, &mut instances);
     }
     let mut node_organs = Vec::new();
     let node_heights_m = match cfg.node_rule {
@@ -780,6 +765,19 @@ impl StemAxis {
         let (dx, dy) = self.offset(p.x as f64, p.y as f64, p.z as f64);
         dx.hypot(dy)
     }
+
+    /// The finite member of `indices` farthest from the axis (a petiole's distal end).
+    fn distal_end(
+        &self,
+        pts: &[nalgebra::Point3<f32>],
+        indices: &[usize],
+    ) -> Option<nalgebra::Point3<f32>> {
+        indices
+            .iter()
+            .map(|&i| pts[i])
+            .filter(|p| p.coords.iter().all(|c| c.is_finite()))
+            .max_by(|a, b| self.radial_m(a).total_cmp(&self.radial_m(b)))
+    }
 }
 
 /// k-d tree over the points of some organ clusters (all petioles; the `Organs` rule's anchored
@@ -993,12 +991,7 @@ fn pair_petioles_with_leaves(
     let tips: Vec<(usize, nalgebra::Point3<f32>, (f64, f64))> = (0..n_petioles)
         .filter(|&k| !has_leaf[roots[k]])
         .filter_map(|k| {
-            let tip = all[k]
-                .indices
-                .iter()
-                .map(|&i| pts[i])
-                .filter(|p| p.coords.iter().all(|c| c.is_finite()))
-                .max_by(|a, b| axis.radial_m(a).total_cmp(&axis.radial_m(b)))?;
+            let tip = axis.distal_end(pts, &all[k].indices)?;
             Some((roots[k], tip, horizontal(&tip)))
         })
         .collect();
@@ -1163,8 +1156,18 @@ fn shape_petioles(
     }
 }
 
-/// `fruit.stalk_m`: the petiole cluster's member farthest from the stem axis (its distal end)
-/// lies within `stalk_m` of a detected fruit's sphere surface.
+/// Instance ids `1..` of `clusters` in their order, written to their members in `instances`.
+fn number_instances(clusters: &mut [OrganCluster], instances: &mut [u32]) {
+    for (k, c) in clusters.iter_mut().enumerate() {
+        c.instance = k as u32 + 1;
+        for &i in &c.indices {
+            instances[i] = c.instance;
+        }
+    }
+}
+
+/// `fruit.stalk_m`: the petiole cluster's distal end ([`StemAxis::distal_end`]) lies within
+/// `stalk_m` of a detected fruit's sphere surface.
 fn is_fruit_stalk(
     pts: &[nalgebra::Point3<f32>],
     axis: &StemAxis,
@@ -1172,14 +1175,9 @@ fn is_fruit_stalk(
     fruits: &[Fruit],
     stalk_m: f64,
 ) -> bool {
-    let Some(&tip) = c
-        .indices
-        .iter()
-        .max_by(|&&a, &&b| axis.radial_m(&pts[a]).total_cmp(&axis.radial_m(&pts[b])))
-    else {
+    let Some(p) = axis.distal_end(pts, &c.indices) else {
         return false;
     };
-    let p = pts[tip];
     fruits.iter().any(|f| {
         let d = ((p.x as f64 - f.center_m[0]).powi(2)
             + (p.y as f64 - f.center_m[1]).powi(2)

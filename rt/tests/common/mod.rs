@@ -12,17 +12,6 @@ pub fn test_config(plants: u32, seed: u64) -> Config {
     Config::small_test_row(plants, seed)
 }
 
-/// [`test_config`] with the overhead view of `config/default.toml` (`[stage2] overhead_views`).
-pub fn test_config_overhead(plants: u32, seed: u64) -> Config {
-    let mut c = test_config(plants, seed);
-    c.stage2.overhead_views = vec![planner::plant::OverheadView {
-        above_top_m: 0.2,
-        back_m: 0.1,
-        look_at_frac: 0.4,
-    }];
-    c
-}
-
 /// A fresh output folder under the target dir.
 pub fn out_dir(name: &str) -> PathBuf {
     // Set by cargo at compile time for integration tests (`<target>/tmp`).

@@ -7,8 +7,8 @@ use crate::console::console_line;
 use crate::exec::os::{self, RtRequest, RtSetupReport};
 use crate::exec::{Executor, Histogram, SkipPolicy, TickStats};
 use crate::flightlog::{
-    DriverCounters, FlightLogOptions, FlightLogger, HistogramRecord, LogError, LogStats, Record,
-    RunInfo, RunSummary, TelemetryObserver, TickHistograms,
+    CanaryWork, DriverCounters, FlightLogOptions, FlightLogger, HistogramRecord, LogError,
+    LogStats, Record, RunInfo, RunSummary, TelemetryObserver, TickHistograms,
 };
 use crate::loopback_rig::{loopback_rig, LoopbackFaults};
 use crate::mission::{Mission, MissionCounters};
@@ -365,7 +365,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                         mlockall: false,
                         ..rt_req
                     });
-                    crate::exec::run_sleep_canary(&*clock, f64::from(rate), policy, &stop).0
+                    crate::exec::run_sleep_canary(&*clock, f64::from(rate), policy, &stop)
                 })
         })
         .transpose()?;
@@ -410,7 +410,12 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     let mut records: Vec<PlantRecord> = rx.try_iter().collect();
     records.sort_by_key(|r| r.plant);
 
-    let ticks = tick_histograms(rate, &stats, bare.as_ref(), canary.as_ref());
+    let ticks = tick_histograms(
+        rate,
+        &stats,
+        bare.as_ref(),
+        canary.as_ref().map(|c| &c.lateness),
+    );
     let mut faults = fault_counts(&counters, &links, &pool, &stats);
     for c in &rig.counters {
         for (k, v) in (c.read)() {
@@ -443,6 +448,16 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         ticks.clone()
     };
     log.log_at(t_close, Record::TickHistograms(Box::new(logged_ticks)));
+    if let Some(c) = &canary {
+        log.log_at(
+            t_close,
+            Record::CanaryWork(Box::new(CanaryWork {
+                quantum_steps: crate::exec::canary::CANARY_QUANTUM_STEPS,
+                work: HistogramRecord::from_exec(&c.work),
+                work_cpu: HistogramRecord::from_exec(&c.work_cpu),
+            })),
+        );
+    }
     log.log_at(
         t_close,
         Record::Summary(RunSummary {

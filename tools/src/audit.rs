@@ -130,6 +130,11 @@ pub struct TickAudit {
     pub bare_sleep_lateness: Option<Percentiles>,
     /// The sleep canary beside the rt thread over the whole mission.
     pub canary_lateness: Option<Percentiles>,
+    /// The canary's fixed work quantum (the same instructions every tick), CPU time when the
+    /// log has it, else wall time: the machine's own work-time spread.
+    pub canary_work: Option<Percentiles>,
+    /// Steps of that quantum.
+    pub canary_quantum_steps: Option<u32>,
 }
 
 impl TickAudit {
@@ -207,6 +212,7 @@ pub fn audit(
         }
     }
     let mut hists: Option<&TickHistograms> = None;
+    let mut canary_work: Option<&rt::flightlog::CanaryWork> = None;
     let mut last_ticks: Option<Telemetry> = None;
     let mut jobs: BTreeMap<String, (JobAudit, Vec<f64>)> = BTreeMap::new();
     let mut phase_total = [0f64; N_GROUPS];
@@ -225,6 +231,7 @@ pub fn audit(
         match r {
             Record::RunInfo(i) => a.clock = i.clock.clone(),
             Record::TickHistograms(h) => hists = Some(&**h),
+            Record::CanaryWork(c) => canary_work = Some(&**c),
             Record::Telemetry(t) => {
                 last_t = last_t.max(rt::flightlog::telemetry_time(t));
                 match *t {
@@ -332,6 +339,14 @@ pub fn audit(
             deadline_misses: h.lateness.count_at_least_ns(miss_ns),
             bare_sleep_lateness: h.bare_sleep.as_ref().map(Percentiles::of_hist),
             canary_lateness: h.bare_sleep_concurrent.as_ref().map(Percentiles::of_hist),
+            canary_work: canary_work.map(|c| {
+                Percentiles::of_hist(if c.work_cpu.n > 0 {
+                    &c.work_cpu
+                } else {
+                    &c.work
+                })
+            }),
+            canary_quantum_steps: canary_work.map(|c| c.quantum_steps),
         })
     } else if let Some(Telemetry::Ticks {
         ticks,
@@ -363,6 +378,8 @@ pub fn audit(
             deadline_misses: u64::from(late_max_ns >= miss_ns),
             bare_sleep_lateness: None,
             canary_lateness: None,
+            canary_work: None,
+            canary_quantum_steps: None,
         })
     } else {
         None
@@ -480,6 +497,14 @@ pub fn render(a: &AuditReport) -> String {
         let _ = writeln!(s, "  work      {}", fmt_p(&t.work));
         if let Some(c) = &t.work_cpu {
             let _ = writeln!(s, "  work CPU  {} (rt-thread CPU time)", fmt_p(c));
+        }
+        if let Some(c) = &t.canary_work {
+            let _ = writeln!(
+                s,
+                "  canary work {} (one fixed {}-step quantum per tick: the machine's own spread)",
+                fmt_p(c),
+                t.canary_quantum_steps.unwrap_or(0)
+            );
         }
         if let Some(b) = &t.bare_sleep_lateness {
             let _ = writeln!(s, "  bare sleep lateness (before the mission) {}", fmt_p(b));
@@ -663,6 +688,52 @@ mod tests {
         // the late tick is tolerated when allowed
         let a = audit(&recs, &[], &cfg, 1, 10.0);
         assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
+    }
+
+    #[test]
+    fn the_canary_work_quantum_is_reported_beside_the_tick_work() {
+        let cfg = Config::default();
+        let mut cpu = rt::exec::Histogram::new();
+        let mut wall = rt::exec::Histogram::new();
+        for k in 0..2_000u64 {
+            cpu.record(Duration::from_micros(if k < 1_990 { 4 } else { 150 }));
+            wall.record(Duration::from_micros(if k < 1_990 { 5 } else { 900 }));
+        }
+        let canary = |cpu: &rt::exec::Histogram| {
+            Record::CanaryWork(Box::new(rt::flightlog::CanaryWork {
+                quantum_steps: 2048,
+                work: HistogramRecord::from_exec(&wall),
+                work_cpu: HistogramRecord::from_exec(cpu),
+            }))
+        };
+        let recs = [
+            Record::TickHistograms(Box::new(hists(20, 30))),
+            canary(&cpu),
+        ];
+        let a = audit(&recs, &[], &cfg, 0, 1.25);
+        let t = a.ticks.as_ref().unwrap();
+        // CPU time when the log has it: p50 in the 4 us bucket, the tail in the 150 us one.
+        let c = t.canary_work.as_ref().unwrap();
+        assert!(
+            c.p50_us <= 5.0 && c.p999_us >= 150.0 && c.max_us < 200.0,
+            "{c:?}"
+        );
+        assert_eq!(t.canary_quantum_steps, Some(2048));
+        assert!(render(&a).contains("canary work"), "{}", render(&a));
+        // Without CPU time, the wall time.
+        let recs = [
+            Record::TickHistograms(Box::new(hists(20, 30))),
+            canary(&rt::exec::Histogram::new()),
+        ];
+        let a = audit(&recs, &[], &cfg, 0, 1.25);
+        assert!(a.ticks.unwrap().canary_work.unwrap().max_us >= 900.0);
+        // A log without the record (older runs, virtual clock) reports none.
+        let recs = [Record::TickHistograms(Box::new(hists(20, 30)))];
+        assert!(audit(&recs, &[], &cfg, 0, 1.25)
+            .ticks
+            .unwrap()
+            .canary_work
+            .is_none());
     }
 
     /// A lateness histogram whose p99 is about `p99_us` (1 % of 10,000 samples at that value).

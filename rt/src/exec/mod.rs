@@ -23,7 +23,7 @@ pub mod canary;
 pub mod histogram;
 pub mod os;
 
-pub use canary::run_sleep_canary;
+pub use canary::{run_sleep_canary, CanaryStats};
 pub use histogram::Histogram;
 
 use hal::Clock;

@@ -33,6 +33,9 @@ pub enum Record {
     TickHistograms(Box<TickHistograms>),
     /// End-of-run summary (absent when the process was killed).
     Summary(RunSummary),
+    /// The sleep canary's fixed work quantum (real clock; after `TickHistograms`): the
+    /// machine's own spread of an unchanging tick body (`crate::exec::canary`).
+    CanaryWork(Box<CanaryWork>),
 }
 
 impl Record {
@@ -47,6 +50,7 @@ impl Record {
             Record::Plant(_) => "Plant",
             Record::TickHistograms(_) => "TickHistograms",
             Record::Summary(_) => "Summary",
+            Record::CanaryWork(_) => "CanaryWork",
         }
     }
 }
@@ -182,6 +186,17 @@ pub struct TickHistograms {
     /// The sleep canary's lateness over the whole mission (`crate::exec::canary`): the
     /// baseline under the same load as the rt thread.
     pub bare_sleep_concurrent: Option<HistogramRecord>,
+}
+
+/// Work time of the sleep canary's fixed quantum over the whole mission.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct CanaryWork {
+    /// Steps of the quantum (`crate::exec::canary::CANARY_QUANTUM_STEPS`).
+    pub quantum_steps: u32,
+    /// Wall time per tick.
+    pub work: HistogramRecord,
+    /// Thread CPU time per tick.
+    pub work_cpu: HistogramRecord,
 }
 
 /// End-of-run summary.

@@ -25,17 +25,17 @@ fn stem(pts: &mut Vec<Point3<f32>>) -> Vec<usize> {
     (start..pts.len()).collect()
 }
 
+/// The offsets `(u, v)` of a disc of radius `r` on a grid of `STEP_M`.
+fn disc_offsets(r: f32) -> impl Iterator<Item = (f32, f32)> {
+    let n = (r / STEP_M).ceil() as i32;
+    (-n..=n)
+        .flat_map(move |i| (-n..=n).map(move |j| (i as f32 * STEP_M, j as f32 * STEP_M)))
+        .filter(move |(u, v)| u * u + v * v <= r * r)
+}
+
 /// A flat horizontal disc blade of radius `r` centred at `(cx, cy, z)`.
 fn disc(pts: &mut Vec<Point3<f32>>, cx: f32, cy: f32, z: f32, r: f32) {
-    let n = (r / STEP_M).ceil() as i32;
-    for i in -n..=n {
-        for j in -n..=n {
-            let (x, y) = (i as f32 * STEP_M, j as f32 * STEP_M);
-            if x * x + y * y <= r * r {
-                pts.push(Point3::new(cx + x, cy + y, z));
-            }
-        }
-    }
+    pts.extend(disc_offsets(r).map(|(x, y)| Point3::new(cx + x, cy + y, z)));
 }
 
 /// A straight petiole: a tube of radius 1.2 mm from `(x0, 0, z)` to `(x1, 0, z)`.
@@ -255,4 +255,74 @@ fn a_fruit_stalk_is_not_a_node() {
     );
     assert!(beyond.iter().all(|&i| with.labels[i] != LABEL_PETIOLE));
     assert!(beyond.iter().any(|&i| without.labels[i] == LABEL_PETIOLE));
+}
+
+/// An upright tube of radius `r` along `(x, y)` from `z0` to `z1` (16 points per ring, 2 mm
+/// apart).
+fn upright_tube(pts: &mut Vec<Point3<f32>>, x: f32, y: f32, (z0, z1): (f32, f32), r: f32) {
+    let mut z = z0;
+    while z <= z1 {
+        for k in 0..16 {
+            let a = k as f32 * std::f32::consts::TAU / 16.0;
+            pts.push(Point3::new(x + r * a.cos(), y + r * a.sin(), z));
+        }
+        z += 0.002;
+    }
+}
+
+/// An upright disc blade of radius `r` in the plane `x = cx`, centred at `(cx, cy, cz)`.
+fn upright_disc(pts: &mut Vec<Point3<f32>>, cx: f32, cy: f32, cz: f32, r: f32) {
+    pts.extend(disc_offsets(r).map(|(y, z)| Point3::new(cx, cy + y, cz + z)));
+}
+
+/// `stem_piece_*`: a stretch of stem SEA missed, 3 cm off the axis (beyond `axis_stem_m`), is a
+/// thin upright line near the stem. Without the rule it is a leaf cluster and a node of its
+/// own; with it, stem, and the plant keeps its one real node. An upright blade beside the stem
+/// (a sheet, not a line) stays a leaf either way.
+#[test]
+fn a_missed_stem_stretch_is_stem_not_a_node() {
+    let (cfg, off) = default_and_without(|c| c.stem_piece_max_radial_m = 0.0);
+    assert!(cfg.stem_piece_max_radial_m > 0.03 && cfg.axis_stem_m < 0.03);
+
+    let mut pts = Vec::new();
+    let st = stem(&mut pts);
+    petiole_along_x(&mut pts, 0.004, 0.06, 0.20);
+    disc(&mut pts, 0.09, 0.0, 0.20, 0.03);
+    let s0 = pts.len();
+    upright_tube(&mut pts, -0.03, 0.0, (0.30, 0.36), 0.005);
+    let piece: Vec<usize> = (s0..pts.len()).collect();
+    let b0 = pts.len();
+    upright_disc(&mut pts, 0.0, -0.06, 0.44, 0.025);
+    let blade: Vec<usize> = (b0..pts.len()).collect();
+
+    let with = segment(pts.clone(), &st, &cfg);
+    let without = segment(pts, &st, &off);
+    let share = |seg: &Segmentation, ix: &[usize], label: u8| {
+        ix.iter().filter(|&&i| seg.labels[i] == label).count() as f64 / ix.len() as f64
+    };
+    assert!(
+        share(&without, &piece, LABEL_LEAF) > 0.9,
+        "without the rule the stretch is leaf: {}",
+        share(&without, &piece, LABEL_LEAF)
+    );
+    assert_eq!(share(&with, &piece, planner::plant::LABEL_STEM), 1.0);
+    assert_eq!(
+        without.node_heights_m.len(),
+        with.node_heights_m.len() + 1,
+        "with {:?} without {:?}",
+        with.node_heights_m,
+        without.node_heights_m
+    );
+    assert_eq!(without.leaves.len(), with.leaves.len() + 1);
+    assert!(with
+        .node_heights_m
+        .iter()
+        .all(|z| !(0.29..=0.37).contains(z)));
+    for seg in [&with, &without] {
+        assert!(
+            share(seg, &blade, LABEL_LEAF) > 0.9,
+            "the upright blade stays a leaf"
+        );
+    }
+    assert!(with.stem_points > without.stem_points);
 }

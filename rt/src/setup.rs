@@ -247,6 +247,10 @@ pub fn planner_settings(
         a.segment.axis_stem_m = g.axis_stem_m;
         a.segment.axis_stem_max_cross_m = g.axis_stem_max_cross_m;
         a.segment.axis_stem_min_vertical = g.axis_stem_min_vertical;
+        a.segment.stem_piece_max_radial_m = g.stem_piece_max_radial_m;
+        a.segment.stem_piece_min_linearity = g.stem_piece_min_linearity;
+        a.segment.stem_piece_min_vertical = g.stem_piece_min_vertical;
+        a.segment.stem_piece_max_cross_m = g.stem_piece_max_cross_m;
         a.segment.node_join_m = g.node_join_m;
         a.segment.node_merge_azimuth_deg = g.node_merge_azimuth_deg;
         a.segment.node_pair_m = g.node_pair_m;

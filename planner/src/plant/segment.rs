@@ -109,6 +109,26 @@ pub struct SegmentConfig {
     /// ... and upright: `|z|` of its neighbourhood's main axis at least this (0.8, ~37 deg from
     /// vertical; petiole bases radiate sideways).
     pub axis_stem_min_vertical: f64,
+    /// Not in the thesis: a whole leaf cluster that is a thin upright line near the stem axis is
+    /// a stem stretch that neither SEA nor [`Self::axis_stem_m`] took (a stem that leans or
+    /// bends away from the fitted axis by more than `axis_stem_m`): it is labelled stem and is
+    /// neither a leaf nor a node. The cluster's PCA must be a line, `(lambda_1 - lambda_2) /
+    /// lambda_1 >= stem_piece_min_linearity`, upright, `|z|` of its main axis `>=
+    /// stem_piece_min_vertical`, thin, `sqrt(lambda_2) <= stem_piece_max_cross_m`, and all its
+    /// points within this horizontal distance of the stem axis (0.07 m). Measured on the
+    /// simulated row (seeds 1-10, 80 plants, issue 6): such clusters made 19 of the 990 leaf
+    /// clusters of the nodes, 11 of them a node of their own; the rule takes 17 of the 19 and
+    /// no other cluster. Limit: an upright blade narrower than ~1.7 cm (cross spread under
+    /// `stem_piece_max_cross_m`) within `stem_piece_max_radial_m` of the axis would be taken
+    /// for stem too. 0 = off.
+    pub stem_piece_max_radial_m: f64,
+    /// ... line: `(lambda_1 - lambda_2) / lambda_1` at least this (0.7).
+    pub stem_piece_min_linearity: f64,
+    /// ... upright: `|z|` of the main axis at least this (0.9, ~26 deg from vertical).
+    pub stem_piece_min_vertical: f64,
+    /// ... thin: `sqrt(lambda_2)` at most this (0.005 m; a stem of radius 3-6 mm seen from one
+    /// side spreads 2-4 mm across, a blade 2 cm wide ~6 mm, a broad blade centimetres).
+    pub stem_piece_max_cross_m: f64,
     /// `Organs` rule, not in the thesis: a leaf cluster that neither touches a petiole nor
     /// attaches to the stem joins the node of the nearest petiole / attached cluster within
     /// this distance (0.02 m, the leaf–petiole link `2 tol_org`): it is a piece of that node's blade (split by a fold or a hidden
@@ -207,6 +227,10 @@ impl Default for SegmentConfig {
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
+            stem_piece_max_radial_m: 0.07,
+            stem_piece_min_linearity: 0.7,
+            stem_piece_min_vertical: 0.9,
+            stem_piece_max_cross_m: 0.005,
             node_join_m: 0.02,
             node_merge_azimuth_deg: 45.0,
             node_pair_m: 0.05,
@@ -232,6 +256,8 @@ impl SegmentConfig {
             node_min_separation_m: self.node_min_separation_m * k,
             axis_stem_m: self.axis_stem_m * k,
             axis_stem_max_cross_m: self.axis_stem_max_cross_m * k,
+            stem_piece_max_radial_m: self.stem_piece_max_radial_m * k,
+            stem_piece_max_cross_m: self.stem_piece_max_cross_m * k,
             node_join_m: self.node_join_m * k,
             node_pair_m: self.node_pair_m * k,
             leaf_split_tol_m: self.leaf_split_tol_m * k,
@@ -485,6 +511,20 @@ pub fn segment_organs_indexed(
         }
         petioles = kept;
         number_instances(&mut petioles, &mut instances);
+    }
+    if cfg.stem_piece_max_radial_m > 0.0 {
+        let (pieces, kept): (Vec<_>, Vec<_>) = std::mem::take(&mut leaves)
+            .into_iter()
+            .partition(|c| is_stem_piece(pts, &axis, c, cfg));
+        for c in &pieces {
+            for &i in &c.indices {
+                labels[i] = LABEL_STEM;
+                instances[i] = 1;
+                stem_points += w(i);
+            }
+        }
+        leaves = kept;
+        number_instances(&mut leaves, &mut instances);
     }
     let mut neighbour_leaves = Vec::new();
     // One tree over the petiole points for both users of "a leaf touching a petiole".
@@ -1185,6 +1225,31 @@ fn is_fruit_stalk(
         .sqrt();
         (d - f.radius_m).abs() <= stalk_m
     })
+}
+
+/// `stem_piece_*` ([`SegmentConfig::stem_piece_max_radial_m`]): the leaf cluster is a thin
+/// upright line whose every point lies near the stem axis.
+fn is_stem_piece(
+    pts: &[nalgebra::Point3<f32>],
+    axis: &StemAxis,
+    c: &OrganCluster,
+    cfg: &SegmentConfig,
+) -> bool {
+    let near = c
+        .indices
+        .iter()
+        .all(|&i| axis.radial_m(&pts[i]) <= cfg.stem_piece_max_radial_m);
+    if !near {
+        return false;
+    }
+    let Some(p) = pca(c.indices.iter().map(|&i| &pts[i])) else {
+        return false;
+    };
+    let [l1, l2, _] = p.values;
+    l1 > 0.0
+        && (l1 - l2) / l1 >= cfg.stem_piece_min_linearity
+        && p.axes[0].z.abs() >= cfg.stem_piece_min_vertical
+        && l2.sqrt() <= cfg.stem_piece_max_cross_m
 }
 
 fn organ(

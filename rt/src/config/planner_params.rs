@@ -282,6 +282,16 @@ pub struct SegmentationConfig {
     pub axis_stem_max_cross_m: f64,
     /// ... upright: `|z|` of the neighbourhood's main axis at least this.
     pub axis_stem_min_vertical: f64,
+    /// A whole leaf cluster that is a thin upright line with every point within this
+    /// horizontal distance of the stem axis is a stem stretch, not a leaf or node (not in the
+    /// thesis, `planner::plant::segment::SegmentConfig::stem_piece_max_radial_m`). 0 = off.
+    pub stem_piece_max_radial_m: f64,
+    /// ... a line: `(lambda_1 - lambda_2) / lambda_1` at least this.
+    pub stem_piece_min_linearity: f64,
+    /// ... upright: `|z|` of its main axis at least this.
+    pub stem_piece_min_vertical: f64,
+    /// ... thin: `sqrt(lambda_2)` at most this.
+    pub stem_piece_max_cross_m: f64,
     /// Organs rule: a leaf that neither touches a petiole nor attaches joins the node of the
     /// nearest petiole / attached cluster within this (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::node_join_m`). 0 = off.
@@ -331,6 +341,10 @@ impl Default for SegmentationConfig {
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
+            stem_piece_max_radial_m: 0.07,
+            stem_piece_min_linearity: 0.7,
+            stem_piece_min_vertical: 0.9,
+            stem_piece_max_cross_m: 0.005,
             node_join_m: 0.02,
             node_merge_azimuth_deg: 45.0,
             node_pair_m: 0.05,
@@ -467,6 +481,12 @@ impl PlannerConfig {
             if s.axis_stem_m > 0.0 {
                 v.positive_f("axis_stem_max_cross_m", s.axis_stem_max_cross_m, 0.1);
                 v.range_f("axis_stem_min_vertical", s.axis_stem_min_vertical, 0.0, 1.0);
+            }
+            v.range_f("stem_piece_max_radial_m", s.stem_piece_max_radial_m, 0.0, 0.5);
+            if s.stem_piece_max_radial_m > 0.0 {
+                v.range_f("stem_piece_min_linearity", s.stem_piece_min_linearity, 0.0, 1.0);
+                v.range_f("stem_piece_min_vertical", s.stem_piece_min_vertical, 0.0, 1.0);
+                v.positive_f("stem_piece_max_cross_m", s.stem_piece_max_cross_m, 0.1);
             }
             v.range_f("node_join_m", s.node_join_m, 0.0, 0.5);
             v.range_f("node_merge_azimuth_deg", s.node_merge_azimuth_deg, 0.0, 180.0);

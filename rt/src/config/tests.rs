@@ -283,18 +283,36 @@ fn axis_stem_and_node_join_are_validated_and_reach_the_planner() {
             "planner.segmentation.axis_stem_max_cross_m",
         ),
         ("node_join_m = nan", "planner.segmentation.node_join_m"),
+        (
+            "stem_piece_max_radial_m = 0.9",
+            "planner.segmentation.stem_piece_max_radial_m",
+        ),
+        (
+            "stem_piece_min_vertical = 1.5",
+            "planner.segmentation.stem_piece_min_vertical",
+        ),
+        (
+            "stem_piece_min_linearity = -0.1",
+            "planner.segmentation.stem_piece_min_linearity",
+        ),
+        (
+            "stem_piece_max_cross_m = 0.0",
+            "planner.segmentation.stem_piece_max_cross_m",
+        ),
     ] {
         let e = err_of(&format!("[planner.segmentation]\n{toml}\n"));
         assert!(e.keys().contains(&key), "{toml}: {e}");
     }
     // Switched off, the cross/vertical limits are not checked.
     let off = Config::from_toml_str(
-        "[planner.segmentation]\naxis_stem_m = 0.0\naxis_stem_min_vertical = 1.5\nnode_join_m = 0.0\n",
+        "[planner.segmentation]\naxis_stem_m = 0.0\naxis_stem_min_vertical = 1.5\nnode_join_m = 0.0\n\
+         stem_piece_max_radial_m = 0.0\nstem_piece_min_vertical = 1.5\n",
     )
     .unwrap();
     let s = crate::setup::planner_settings(&off, nalgebra::Isometry3::identity(), None, true, true);
     assert_eq!(s.analyze.segment.axis_stem_m, 0.0);
     assert_eq!(s.analyze.segment.node_join_m, 0.0);
+    assert_eq!(s.analyze.segment.stem_piece_max_radial_m, 0.0);
     let d = crate::setup::planner_settings(
         &Config::default(),
         nalgebra::Isometry3::identity(),
@@ -304,6 +322,20 @@ fn axis_stem_and_node_join_are_validated_and_reach_the_planner() {
     );
     assert_eq!(d.analyze.segment.axis_stem_m, 0.015);
     assert_eq!(d.analyze.segment.node_join_m, 0.02);
+    let p = planner::plant::SegmentConfig::default();
+    assert_eq!(d.analyze.segment.stem_piece_max_radial_m, 0.07);
+    assert_eq!(
+        (
+            d.analyze.segment.stem_piece_min_linearity,
+            d.analyze.segment.stem_piece_min_vertical,
+            d.analyze.segment.stem_piece_max_cross_m
+        ),
+        (
+            p.stem_piece_min_linearity,
+            p.stem_piece_min_vertical,
+            p.stem_piece_max_cross_m
+        )
+    );
 }
 
 #[test]

@@ -160,8 +160,15 @@ fn a_petiole_and_its_detached_blade_are_one_node() {
     assert_eq!(aside.node_heights_m.len(), 2, "{:?}", aside.node_organs);
 }
 
-/// A tube of radius 1.2 mm from `a` to `b`.
-fn tube(pts: &mut Vec<Point3<f32>>, a: Point3<f32>, b: Point3<f32>) {
+/// A straight tube (not vertical) of radius `r` from `a` to `b`: rings of `ring` points every
+/// `step_m`.
+fn ring_tube(
+    pts: &mut Vec<Point3<f32>>,
+    (a, b): (Point3<f32>, Point3<f32>),
+    r: f32,
+    ring: usize,
+    step_m: f32,
+) {
     let d = b - a;
     let len = d.norm();
     let u = d / len;
@@ -169,12 +176,17 @@ fn tube(pts: &mut Vec<Point3<f32>>, a: Point3<f32>, b: Point3<f32>) {
     let w = u.cross(&v);
     let mut s = 0.0;
     while s <= len {
-        for k in 0..6 {
-            let t = k as f32 * std::f32::consts::TAU / 6.0;
-            pts.push(a + u * s + (v * t.cos() + w * t.sin()) * 0.0012);
+        for k in 0..ring {
+            let t = k as f32 * std::f32::consts::TAU / ring as f32;
+            pts.push(a + u * s + (v * t.cos() + w * t.sin()) * r);
         }
-        s += 0.001;
+        s += step_m;
     }
+}
+
+/// A tube of radius 1.2 mm from `a` to `b`.
+fn tube(pts: &mut Vec<Point3<f32>>, a: Point3<f32>, b: Point3<f32>) {
+    ring_tube(pts, (a, b), 0.0012, 6, 0.001);
 }
 
 /// A sphere of radius `r` about `c`, sampled on a latitude-longitude grid at about `STEP_M`.
@@ -270,30 +282,85 @@ fn upright_tube(pts: &mut Vec<Point3<f32>>, x: f32, y: f32, (z0, z1): (f32, f32)
     }
 }
 
-/// An upright disc blade of radius `r` in the plane `x = cx`, centred at `(cx, cy, cz)`.
-fn upright_disc(pts: &mut Vec<Point3<f32>>, cx: f32, cy: f32, cz: f32, r: f32) {
-    pts.extend(disc_offsets(r).map(|(y, z)| Point3::new(cx, cy + y, cz + z)));
+/// An upright elliptic blade in the plane `y = cy`, centred at `(cx, cy, cz)`, semi-axes
+/// `half_x` across and `half_z` up.
+fn upright_ellipse(
+    pts: &mut Vec<Point3<f32>>,
+    (cx, cy, cz): (f32, f32, f32),
+    half_x: f32,
+    half_z: f32,
+) {
+    let r = half_x.max(half_z);
+    pts.extend(
+        disc_offsets(r)
+            .filter(|(u, v)| (u / half_x).powi(2) + (v / half_z).powi(2) <= 1.0)
+            .map(|(u, v)| Point3::new(cx + u, cy, cz + v)),
+    );
+}
+
+/// An upright rectangular blade in the plane `y = cy`: `x` in `cx -+ half_w`, `z` in `z0..z1`.
+fn upright_strip(
+    pts: &mut Vec<Point3<f32>>,
+    (cx, cy): (f32, f32),
+    half_w: f32,
+    (z0, z1): (f32, f32),
+) {
+    let mut z = z0;
+    while z <= z1 {
+        let mut x = -half_w;
+        while x <= half_w {
+            pts.push(Point3::new(cx + x, cy, z));
+            x += STEP_M;
+        }
+        z += STEP_M;
+    }
 }
 
 /// `stem_piece_*`: a stretch of stem SEA missed, 3 cm off the axis (beyond `axis_stem_m`), is a
 /// thin upright line near the stem. Without the rule it is a leaf cluster and a node of its
-/// own; with it, stem, and the plant keeps its one real node. An upright blade beside the stem
-/// (a sheet, not a line) stays a leaf either way.
+/// own; with it, stem, and the plant keeps its other nodes. Three leaf clusters just as near
+/// the axis each fail exactly one of the shape tests and stay leaves: a small upright oval blade
+/// (thin and upright, not a line), a thick line sloping at 45 deg (not upright) and an upright
+/// strip 3 cm wide (a line, upright, not thin); and a stretch like the stem's 10 cm from the axis
+/// stays a leaf too.
 #[test]
 fn a_missed_stem_stretch_is_stem_not_a_node() {
     let (cfg, off) = default_and_without(|c| c.stem_piece_max_radial_m = 0.0);
-    assert!(cfg.stem_piece_max_radial_m > 0.03 && cfg.axis_stem_m < 0.03);
+    assert!(cfg.stem_piece_max_radial_m >= 0.06 && cfg.axis_stem_m < 0.03);
 
     let mut pts = Vec::new();
     let st = stem(&mut pts);
     petiole_along_x(&mut pts, 0.004, 0.06, 0.20);
     disc(&mut pts, 0.09, 0.0, 0.20, 0.03);
+    let mark = |pts: &Vec<Point3<f32>>, from: usize| (from..pts.len()).collect::<Vec<usize>>();
     let s0 = pts.len();
     upright_tube(&mut pts, -0.03, 0.0, (0.30, 0.36), 0.005);
-    let piece: Vec<usize> = (s0..pts.len()).collect();
-    let b0 = pts.len();
-    upright_disc(&mut pts, 0.0, -0.06, 0.44, 0.025);
-    let blade: Vec<usize> = (b0..pts.len()).collect();
+    let piece = mark(&pts, s0);
+    let s0 = pts.len();
+    upright_ellipse(&mut pts, (0.0, 0.03, 0.44), 0.008, 0.010);
+    let sheet = mark(&pts, s0);
+    let s0 = pts.len();
+    ring_tube(
+        &mut pts,
+        (Point3::new(0.0, 0.03, 0.10), Point3::new(0.04, 0.03, 0.14)),
+        0.005,
+        16,
+        0.002,
+    );
+    let sloping = mark(&pts, s0);
+    let s0 = pts.len();
+    upright_strip(&mut pts, (0.0, -0.03), 0.015, (0.05, 0.13));
+    let wide = mark(&pts, s0);
+    // A thin upright line too far from the axis (a neighbour's stem, a support string).
+    let s0 = pts.len();
+    upright_tube(&mut pts, 0.0, 0.10, (0.25, 0.31), 0.005);
+    let far = mark(&pts, s0);
+    assert!(far.iter().all(|&i| pts[i].x.hypot(pts[i].y) > 0.09));
+    // The others all within the rule's distance of the axis, beyond the stem's shell.
+    for ix in [&piece, &sheet, &sloping, &wide] {
+        assert!(ix.iter().all(|&i| pts[i].x.hypot(pts[i].y) <= 0.066));
+        assert!(ix.iter().all(|&i| pts[i].x.hypot(pts[i].y) > 0.02));
+    }
 
     let with = segment(pts.clone(), &st, &cfg);
     let without = segment(pts, &st, &off);
@@ -306,6 +373,20 @@ fn a_missed_stem_stretch_is_stem_not_a_node() {
         share(&without, &piece, LABEL_LEAF)
     );
     assert_eq!(share(&with, &piece, planner::plant::LABEL_STEM), 1.0);
+    for (name, ix) in [
+        ("oval", &sheet),
+        ("sloping", &sloping),
+        ("wide", &wide),
+        ("far", &far),
+    ] {
+        for seg in [&with, &without] {
+            assert!(
+                share(seg, ix, LABEL_LEAF) > 0.9,
+                "the {name} blade stays a leaf: {}",
+                share(seg, ix, LABEL_LEAF)
+            );
+        }
+    }
     assert_eq!(
         without.node_heights_m.len(),
         with.node_heights_m.len() + 1,
@@ -318,11 +399,5 @@ fn a_missed_stem_stretch_is_stem_not_a_node() {
         .node_heights_m
         .iter()
         .all(|z| !(0.29..=0.37).contains(z)));
-    for seg in [&with, &without] {
-        assert!(
-            share(seg, &blade, LABEL_LEAF) > 0.9,
-            "the upright blade stays a leaf"
-        );
-    }
     assert!(with.stem_points > without.stem_points);
 }

@@ -355,14 +355,18 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     let _ = go_tx.send(());
     // The sleep canary (real clock): the lateness baseline under the mission's own load.
     let canary_stop = Arc::new(AtomicBool::new(false));
+    let steal_at_start = crate::exec::steal::steal_time();
     let canary = (!virtual_clock && cfg.executor.bare_sleep_concurrent)
         .then(|| {
             let (clock, stop) = (clock.clone(), canary_stop.clone());
             std::thread::Builder::new()
                 .name("sleep-canary".into())
                 .spawn(move || {
+                    // One SCHED_FIFO level below the rt thread (same CPU): the canary's work
+                    // quantum never delays a tick; the rt thread preempts it.
                     let _ = os::apply(&RtRequest {
                         mlockall: false,
+                        fifo_priority: rt_req.fifo_priority.map(|p| (p - 1).max(1)),
                         ..rt_req
                     });
                     crate::exec::run_sleep_canary(&*clock, f64::from(rate), policy, &stop)
@@ -399,6 +403,10 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     let canary = match canary {
         Some(h) => Some(h.join().map_err(|_| RunError::Thread("sleep-canary"))?),
         None => None,
+    };
+    let steal_ms = match (steal_at_start, crate::exec::steal::steal_time()) {
+        (Some(a), Some(b)) => Some(b.saturating_sub(a).as_secs_f64() * 1e3),
+        _ => None,
     };
     // Let the workers finish what is queued (FinishPlant of the last plant), then stop them.
     while links.planner_in_flight.load(Ordering::Acquire) != 0 {
@@ -455,6 +463,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                 quantum_steps: crate::exec::canary::CANARY_QUANTUM_STEPS,
                 work: HistogramRecord::from_exec(&c.work),
                 work_cpu: HistogramRecord::from_exec(&c.work_cpu),
+                steal_ms,
             })),
         );
     }

@@ -131,10 +131,14 @@ pub struct TickAudit {
     /// The sleep canary beside the rt thread over the whole mission.
     pub canary_lateness: Option<Percentiles>,
     /// The canary's fixed work quantum (the same instructions every tick), CPU time when the
-    /// log has it, else wall time: the machine's own work-time spread.
+    /// log has it, else wall time (see `canary_work_clock`): the machine's own work-time spread.
     pub canary_work: Option<Percentiles>,
+    /// `"cpu"` or `"wall"`: the clock of `canary_work`.
+    pub canary_work_clock: Option<String>,
     /// Steps of that quantum.
     pub canary_quantum_steps: Option<u32>,
+    /// Hypervisor steal time of the whole machine during the mission (ms), when logged.
+    pub steal_ms: Option<f64>,
 }
 
 impl TickAudit {
@@ -346,7 +350,10 @@ pub fn audit(
                     &c.work
                 })
             }),
+            canary_work_clock: canary_work
+                .map(|c| if c.work_cpu.n > 0 { "cpu" } else { "wall" }.to_string()),
             canary_quantum_steps: canary_work.map(|c| c.quantum_steps),
+            steal_ms: canary_work.and_then(|c| c.steal_ms),
         })
     } else if let Some(Telemetry::Ticks {
         ticks,
@@ -379,7 +386,9 @@ pub fn audit(
             bare_sleep_lateness: None,
             canary_lateness: None,
             canary_work: None,
+            canary_work_clock: None,
             canary_quantum_steps: None,
+            steal_ms: None,
         })
     } else {
         None
@@ -501,9 +510,22 @@ pub fn render(a: &AuditReport) -> String {
         if let Some(c) = &t.canary_work {
             let _ = writeln!(
                 s,
-                "  canary work {} (one fixed {}-step quantum per tick: the machine's own spread)",
+                "  canary work {} (thread {} time of one fixed {}-step quantum per tick: the \
+                 machine's own spread)",
                 fmt_p(c),
+                if t.canary_work_clock.as_deref() == Some("cpu") {
+                    "CPU"
+                } else {
+                    "wall"
+                },
                 t.canary_quantum_steps.unwrap_or(0)
+            );
+        }
+        if let Some(ms) = t.steal_ms {
+            let _ = writeln!(
+                s,
+                "  hypervisor steal during the mission {ms:.0} ms (/proc/stat, all CPUs): time the \
+                 host took the virtual CPUs, counted inside ticks as their own work"
             );
         }
         if let Some(b) = &t.bare_sleep_lateness {
@@ -704,6 +726,7 @@ mod tests {
                 quantum_steps: 2048,
                 work: HistogramRecord::from_exec(&wall),
                 work_cpu: HistogramRecord::from_exec(cpu),
+                steal_ms: Some(1234.0),
             }))
         };
         let recs = [
@@ -719,6 +742,9 @@ mod tests {
             "{c:?}"
         );
         assert_eq!(t.canary_quantum_steps, Some(2048));
+        assert_eq!(t.canary_work_clock.as_deref(), Some("cpu"));
+        assert_eq!(t.steal_ms, Some(1234.0));
+        assert!(render(&a).contains("steal during the mission 1234 ms"));
         assert!(render(&a).contains("canary work"), "{}", render(&a));
         // Without CPU time, the wall time.
         let recs = [
@@ -726,7 +752,9 @@ mod tests {
             canary(&rt::exec::Histogram::new()),
         ];
         let a = audit(&recs, &[], &cfg, 0, 1.25);
-        assert!(a.ticks.unwrap().canary_work.unwrap().max_us >= 900.0);
+        let t = a.ticks.unwrap();
+        assert!(t.canary_work.unwrap().max_us >= 900.0);
+        assert_eq!(t.canary_work_clock.as_deref(), Some("wall"));
         // A log without the record (older runs, virtual clock) reports none.
         let recs = [Record::TickHistograms(Box::new(hists(20, 30)))];
         assert!(audit(&recs, &[], &cfg, 0, 1.25)

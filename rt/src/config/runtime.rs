@@ -85,9 +85,10 @@ pub struct ExecutorConfig {
     /// (issue 6 "tick lateness p99 within 2x of a bare sleep loop"). 0 = skip.
     pub bare_sleep_baseline_ticks: u32,
     /// Real clock only: run the sleep canary (`crate::exec::canary`) for the whole mission, an
-    /// idle executor at the same rate and skip policy on a sibling thread with the rt thread's
-    /// priority and CPU; its lateness is the baseline the audit's relative timing gate uses
-    /// (same load as the mission, unlike the short pre-mission loop).
+    /// executor at the same rate and skip policy whose tick is one fixed work quantum, on a
+    /// sibling thread on the rt thread's CPU one SCHED_FIFO level below it; its lateness is the
+    /// baseline the audit's relative timing gate uses (same load as the mission, unlike the short
+    /// pre-mission loop), its work time the machine's own spread.
     pub bare_sleep_concurrent: bool,
     pub rt: RtOptions,
     pub virtual_costs: VirtualCosts,

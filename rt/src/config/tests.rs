@@ -322,19 +322,23 @@ fn axis_stem_and_node_join_are_validated_and_reach_the_planner() {
     );
     assert_eq!(d.analyze.segment.axis_stem_m, 0.015);
     assert_eq!(d.analyze.segment.node_join_m, 0.02);
-    let p = planner::plant::SegmentConfig::default();
     assert_eq!(d.analyze.segment.stem_piece_max_radial_m, 0.07);
+    // Values other than the defaults reach the planner (the plumbing, not the defaults).
+    let set = Config::from_toml_str(
+        "[planner.segmentation]\nstem_piece_max_radial_m = 0.05\nstem_piece_min_linearity = 0.6\n\
+         stem_piece_min_vertical = 0.95\nstem_piece_max_cross_m = 0.004\n",
+    )
+    .unwrap();
+    let s = crate::setup::planner_settings(&set, nalgebra::Isometry3::identity(), None, true, true);
+    let g = &s.analyze.segment;
     assert_eq!(
         (
-            d.analyze.segment.stem_piece_min_linearity,
-            d.analyze.segment.stem_piece_min_vertical,
-            d.analyze.segment.stem_piece_max_cross_m
+            g.stem_piece_max_radial_m,
+            g.stem_piece_min_linearity,
+            g.stem_piece_min_vertical,
+            g.stem_piece_max_cross_m
         ),
-        (
-            p.stem_piece_min_linearity,
-            p.stem_piece_min_vertical,
-            p.stem_piece_max_cross_m
-        )
+        (0.05, 0.6, 0.95, 0.004)
     );
 }
 

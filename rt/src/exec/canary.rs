@@ -4,9 +4,10 @@
 //! the mission samples the machine's load at one moment (on a shared CI box that may be quiet
 //! for 2 s and then busy for the 2-minute mission, or the reverse), so the ratio compares two
 //! different machines. The canary is the same [`Executor`] (same rate, same [`SkipPolicy`]) with
-//! an empty tick body on a sibling thread with the rt thread's priority and CPU, running for the
-//! whole mission: its lateness is what the OS alone costs under exactly the load the rt thread
-//! saw, and whatever the rt tick's own work adds shows up as the difference.
+//! a tiny fixed tick body (below) on a sibling thread on the rt thread's CPU, one SCHED_FIFO
+//! level below it (so the rt thread preempts it and never waits behind it), running for the
+//! whole mission: its lateness is what the OS alone costs under the load the rt thread saw, and
+//! whatever the rt tick's own work adds shows up as the difference.
 //!
 //! Each canary tick also runs the same fixed work quantum ([`CANARY_QUANTUM_STEPS`] steps of a
 //! register-only xorshift chain: no memory, no branches that depend on data). Its work time is
@@ -43,10 +44,11 @@ struct FixedWorkUntil<'a> {
 
 impl TickBody for FixedWorkUntil<'_> {
     fn tick(&mut self, _now: Duration, _k: u64) -> TickControl {
+        // The quantum first, so that every timed tick, the stopping one included, is the same.
+        work_quantum(CANARY_QUANTUM_STEPS);
         if self.stop.load(Ordering::Relaxed) {
             TickControl::Stop
         } else {
-            work_quantum(CANARY_QUANTUM_STEPS);
             TickControl::Continue
         }
     }
@@ -106,7 +108,7 @@ mod tests {
         // 300 ms at 2 ms: ~150 wake-ups; a loaded machine may skip some, none may be invented.
         assert!(ticks > 20 && ticks <= 160, "ticks {ticks}");
         assert_eq!(c.lateness.count(), ticks);
-        // Every tick ran the quantum (the stopping tick's check is timed too).
+        // Every tick ran the quantum (the stopping tick too).
         assert_eq!(c.work.count(), ticks);
         assert!(c.work.max_ns() > 0);
         assert!(c.work_cpu.count() == 0 || c.work_cpu.count() == ticks);

@@ -22,6 +22,7 @@
 pub mod canary;
 pub mod histogram;
 pub mod os;
+pub mod steal;
 
 pub use canary::{run_sleep_canary, CanaryStats};
 pub use histogram::Histogram;

@@ -197,6 +197,9 @@ pub struct CanaryWork {
     pub work: HistogramRecord,
     /// Thread CPU time per tick.
     pub work_cpu: HistogramRecord,
+    /// Hypervisor steal time of the whole machine while the canary ran (`/proc/stat`,
+    /// `crate::exec::steal`); `None` where the OS does not report it.
+    pub steal_ms: Option<f64>,
 }
 
 /// End-of-run summary.

@@ -355,8 +355,9 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     let _ = go_tx.send(());
     // The sleep canary (real clock): the lateness baseline under the mission's own load.
     let canary_stop = Arc::new(AtomicBool::new(false));
-    let steal_at_start = crate::exec::steal::steal_time();
-    let canary = (!virtual_clock && cfg.executor.bare_sleep_concurrent)
+    let with_canary = !virtual_clock && cfg.executor.bare_sleep_concurrent;
+    let steal_at_start = with_canary.then(crate::exec::steal::steal_time).flatten();
+    let canary = with_canary
         .then(|| {
             let (clock, stop) = (clock.clone(), canary_stop.clone());
             std::thread::Builder::new()

@@ -330,6 +330,14 @@ pub fn audit(
     }
     a.mission_s = last_t.as_secs_f64();
     let miss_ns = u64::from(cfg.executor.deadline_miss_us) * 1000;
+    // The canary's CPU-time histogram when the log has one, else its wall-time one.
+    let canary_hist = canary_work.map(|c| {
+        if c.work_cpu.n > 0 {
+            (&c.work_cpu, "cpu")
+        } else {
+            (&c.work, "wall")
+        }
+    });
     a.ticks = if let Some(h) = hists {
         Some(TickAudit {
             source: "histograms".into(),
@@ -343,15 +351,8 @@ pub fn audit(
             deadline_misses: h.lateness.count_at_least_ns(miss_ns),
             bare_sleep_lateness: h.bare_sleep.as_ref().map(Percentiles::of_hist),
             canary_lateness: h.bare_sleep_concurrent.as_ref().map(Percentiles::of_hist),
-            canary_work: canary_work.map(|c| {
-                Percentiles::of_hist(if c.work_cpu.n > 0 {
-                    &c.work_cpu
-                } else {
-                    &c.work
-                })
-            }),
-            canary_work_clock: canary_work
-                .map(|c| if c.work_cpu.n > 0 { "cpu" } else { "wall" }.to_string()),
+            canary_work: canary_hist.map(|(h, _)| Percentiles::of_hist(h)),
+            canary_work_clock: canary_hist.map(|(_, clock)| clock.to_string()),
             canary_quantum_steps: canary_work.map(|c| c.quantum_steps),
             steal_ms: canary_work.and_then(|c| c.steal_ms),
         })

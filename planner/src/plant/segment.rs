@@ -500,31 +500,23 @@ pub fn segment_organs_indexed(
     let mut petioles = organs(&pet, false);
     let mut leaves = organs(&leaf, true);
     if cfg.fruit.stalk_m > 0.0 && !fruits.is_empty() {
-        let (stalks, kept): (Vec<_>, Vec<_>) = std::mem::take(&mut petioles)
-            .into_iter()
-            .partition(|c| is_fruit_stalk(pts, &axis, c, &fruits, cfg.fruit.stalk_m));
-        for c in &stalks {
-            for &i in &c.indices {
-                labels[i] = LABEL_OTHER;
-                instances[i] = 0;
-            }
+        let stalks = split_off_where(&mut petioles, &mut instances, |c| {
+            is_fruit_stalk(pts, &axis, c, &fruits, cfg.fruit.stalk_m)
+        });
+        for &i in stalks.iter().flat_map(|c| &c.indices) {
+            labels[i] = LABEL_OTHER;
+            instances[i] = 0;
         }
-        petioles = kept;
-        number_instances(&mut petioles, &mut instances);
     }
     if cfg.stem_piece_max_radial_m > 0.0 {
-        let (pieces, kept): (Vec<_>, Vec<_>) = std::mem::take(&mut leaves)
-            .into_iter()
-            .partition(|c| is_stem_piece(pts, &axis, c, cfg));
-        for c in &pieces {
-            for &i in &c.indices {
-                labels[i] = LABEL_STEM;
-                instances[i] = 1;
-                stem_points += w(i);
-            }
+        let pieces = split_off_where(&mut leaves, &mut instances, |c| {
+            is_stem_piece(pts, &axis, c, cfg)
+        });
+        for &i in pieces.iter().flat_map(|c| &c.indices) {
+            labels[i] = LABEL_STEM;
+            instances[i] = 1;
+            stem_points += w(i);
         }
-        leaves = kept;
-        number_instances(&mut leaves, &mut instances);
     }
     let mut neighbour_leaves = Vec::new();
     // One tree over the petiole points for both users of "a leaf touching a petiole".
@@ -1204,6 +1196,20 @@ fn number_instances(clusters: &mut [OrganCluster], instances: &mut [u32]) {
             instances[i] = c.instance;
         }
     }
+}
+
+/// Removes the clusters `pick` selects from `clusters`, renumbers the rest
+/// ([`number_instances`]) and returns the removed ones (their members' labels and instances are
+/// the caller's to set).
+fn split_off_where(
+    clusters: &mut Vec<OrganCluster>,
+    instances: &mut [u32],
+    pick: impl FnMut(&OrganCluster) -> bool,
+) -> Vec<OrganCluster> {
+    let (picked, kept): (Vec<_>, Vec<_>) = std::mem::take(clusters).into_iter().partition(pick);
+    *clusters = kept;
+    number_instances(clusters, instances);
+    picked
 }
 
 /// `fruit.stalk_m`: the petiole cluster's distal end ([`StemAxis::distal_end`]) lies within

@@ -3,7 +3,7 @@
 
 mod core_common;
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use planner::outcome::Status;
 use planner::spatial::ece::euclidean_clusters_brute_force;
 use planner::spatial::{
@@ -64,6 +64,53 @@ fn ece_matches_brute_force_on_random_clouds() {
             assert_eq!(fast, slow, "seed {seed} tol {tol}");
         }
     }
+}
+
+#[test]
+fn ece_matches_brute_force_on_dense_plants_and_clumps() {
+    // Many points per sub-cell (the fast path joins a sub-cell without distance tests) and
+    // tolerances from "everything splits" to "one plant".
+    let plant = core_common::bench_plant(3_000, 0.001, 5);
+    for tol in [0.0015f32, 0.003, 0.006, 0.01, 0.03] {
+        let p = EceParams::new(tol, 1);
+        let fast = euclidean_clusters(&plant, &p);
+        assert_eq!(
+            fast,
+            euclidean_clusters_brute_force(&plant, &p),
+            "tol {tol}"
+        );
+    }
+    // Tight clumps whose gaps are just below / above the tolerance along every axis direction
+    // (so the +-2 sub-cell neighbourhood, diagonals included, decides).
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let tol = 0.01f32;
+    let mut pts = Vec::new();
+    for k in 0..60 {
+        let centre = Point3::new(
+            (k % 4) as f32 * 0.05,
+            ((k / 4) % 4) as f32 * 0.05,
+            (k / 16) as f32 * 0.05,
+        );
+        let dir =
+            Vector3::new(rng.gen_range(-1.0..1.0f32), rng.gen_range(-1.0..1.0), 1.0).normalize();
+        let gap = tol * if k % 2 == 0 { 0.999 } else { 1.001 };
+        for _ in 0..8 {
+            let j = Vector3::new(
+                rng.gen_range(-1e-6..1e-6f32),
+                rng.gen_range(-1e-6..1e-6),
+                rng.gen_range(-1e-6..1e-6),
+            );
+            pts.push(centre + j);
+        }
+        pts.push(centre + dir * gap);
+        pts.push(centre + dir * (2.0 * gap));
+    }
+    let clumps = Cloud::from_points(pts);
+    let p = EceParams::new(tol, 1);
+    let fast = euclidean_clusters(&clumps, &p);
+    assert_eq!(fast, euclidean_clusters_brute_force(&clumps, &p));
+    // Gaps of 0.999 tol join (one cluster per clump), gaps of 1.001 tol do not (three).
+    assert_eq!(fast.len(), 30 + 30 * 3);
 }
 
 #[test]
@@ -402,6 +449,25 @@ fn check_nn_tree(pts: &[Point3<f32>], queries: &[[f32; 3]]) {
             // A bound that is the exact k-th distance (as ICP derives it) gives the same set.
             let k3 = t.nearest_k_slots::<3>(q, want[2].0);
             assert_eq!(k3.map(|c| t.id(c.slot)), [want[0].1, want[1].1, want[2].1]);
+            // Warm-started from any point's leaf (near, far, invalid): the same answer, at the
+            // exact k-th distance and at a looser bound.
+            let far = t.nearest_k_slots::<1>(&[q[0] + 5.0, q[1] - 5.0, q[2] + 5.0], f32::INFINITY);
+            for hint in [k4[0].slot, k4[3].slot, far[0].slot, 5, u32::MAX] {
+                for bound in [want[2].0, 4.0 * want[2].0 + 1e-3] {
+                    let got = t.nearest_k_slots_near::<3>(q, bound, hint);
+                    let inside: Vec<_> = want.iter().filter(|w| w.0 <= bound).take(3).collect();
+                    for (j, c) in got.iter().enumerate() {
+                        match inside.get(j) {
+                            Some(&&(d2, id)) => assert_eq!(
+                                (c.d2, t.id(c.slot)),
+                                (d2, id),
+                                "{j}-th of {q:?}, hint {hint}, bound {bound}"
+                            ),
+                            None => assert_eq!(c.slot, planner::spatial::nn::NONE),
+                        }
+                    }
+                }
+            }
         }
     }
 }

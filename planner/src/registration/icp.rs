@@ -5,7 +5,9 @@
 //!
 //! Speed without changing the answer:
 //! * the target's exact nearest-neighbour tree ([`NnTree`]) is built once ([`IcpTarget`]) and
-//!   reused across calls; source points are visited in Morton (Z-curve) order for locality;
+//!   reused across calls; source points are visited in Morton (Z-curve) order for locality,
+//!   and each search starts from the subtree of a target point found nearby (the point's own
+//!   last search, or the previous point's), skipping leaves whose point box is too far;
 //! * searches are `f32`, all sums `f64` (centred on the target centroid);
 //! * **exact correspondence reuse**: each source point caches the query position `q0` of its last
 //!   tree search, its [`CACHED_NN`] nearest target points and `lb`, the distance of the last of
@@ -110,7 +112,7 @@ impl IcpTarget {
             sum / n as f64
         };
         IcpTarget {
-            tree: NnTree::build(points),
+            tree: NnTree::build_with_leaf(points, ICP_LEAF),
             centre,
             margin: 16.0 * f32::EPSILON * (1.0 + max_abs),
         }
@@ -127,6 +129,11 @@ impl IcpTarget {
         &self.tree
     }
 }
+
+/// Leaf size of the target tree: with warm-started searches and leaf-box pruning
+/// ([`NnTree::nearest_k_slots_near`]) larger leaves than [`crate::spatial::nn::LEAF`] are
+/// faster (`phenotool bench icp`, 300k points, 2 cores: about 10 % less time than 16).
+pub const ICP_LEAF: usize = 48;
 
 /// Target points remembered per source point (see the module doc).
 pub const CACHED_NN: usize = 4;
@@ -277,7 +284,14 @@ fn pass_chunk(
                 let w = prev.iter().fold(0.0f32, |w, &c| w.max(tree.dist2(c, &qf)));
                 bound = bound.min(w);
             }
-            let res = tree.nearest_k_slots::<CACHED_NN>(&qf, bound);
+            // Warm start from a point found near here (this point's last search, or the
+            // previous search in this chunk); exact whatever the hint.
+            let hint = if e.slots[0] != NONE {
+                e.slots[0]
+            } else {
+                prev[0]
+            };
+            let res = tree.nearest_k_slots_near::<CACHED_NN>(&qf, bound, hint);
             prev = res.map(|c| c.slot);
             m.searches += 1;
             *e = Cached {

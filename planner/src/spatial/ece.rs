@@ -10,11 +10,17 @@
 //! `f32` `tol*tol` — the boundary is *inclusive*. The fast path and the brute-force reference use
 //! this one predicate, so their clusters are identical, ties included.
 //!
-//! Fast path (instead of one radius query per point): hash the points into cubic cells of edge
-//! `tol * (1 + 1e-5)` (a hair larger than `tol` so that every neighbour pair lies in the same or
-//! an adjacent cell despite rounding), then union-find over pairs in each cell and its 13
-//! "forward" neighbour cells. Work quanta for the budgeted variant: one per point whose cell
-//! neighbourhood has been processed.
+//! Fast path (instead of one radius query per point; the grid-DBSCAN idea): hash the points into
+//! cubic sub-cells of edge `e = tol / sqrt(3) * (1 - 1e-3)`, so that any two points of one
+//! sub-cell are within `tol` under the `f32` predicate (true distance `< sqrt(3) e`, far more
+//! margin than `f32` rounding needs); each sub-cell is therefore one piece from the start, and
+//! union-find runs over sub-cells, not points. A neighbour pair lies at most 2 sub-cells apart per
+//! axis (`2 e > tol`), so each sub-cell is linked to its 62 "forward" neighbours within +-2: a
+//! pair of sub-cells already in one component is skipped without a distance test, otherwise
+//! their points are tested until the first pair within `tol` joins them. The partition is the
+//! same as joining every pair within `tol`, ties included. Neighbour sub-cells are found by one
+//! monotone cursor per row of the sorted keys (no search). Work quanta for the budgeted variant:
+//! one per point whose sub-cell neighbourhood has been processed.
 
 use super::grid::PackedGrid;
 use super::kd::KdIndex;
@@ -100,23 +106,38 @@ pub fn euclidean_clusters_budgeted(
             p.x.is_finite() && p.y.is_finite() && p.z.is_finite()
         })
         .collect();
-    let cell = tol as f64 * (1.0 + 1e-5);
-    let grid = if tol > 0.0 && tol.is_finite() {
-        PackedGrid::fit(pts, cell)
+    let grid = if tol >= MIN_GRID_TOL_M && tol.is_finite() {
+        PackedGrid::fit_spare(pts, subcell_edge_m(tol), 2)
     } else {
         None
     };
-    // `order[k]` = original index of the k-th point in cell order; the DSU runs over k.
-    let (order, dsu) = match grid {
+    // `order[k]` = original index of the k-th point; `roots[k]` its component (< order.len()).
+    let (order, roots) = match grid {
         Some(g) => grid_components(pts, &finite, &g, tol, &mut meter),
         None => kd_components(pts, &finite, tol, &mut meter),
     };
-    let clusters = collect(pts.len(), &order, dsu, params);
+    let clusters = collect(pts.len(), &order, &roots, params);
     Outcome {
         result: clusters,
         status: meter.status(),
         quanta_used: meter.used(),
     }
+}
+
+/// Below this tolerance the sub-cell argument could meet `f32` underflow of squared distances;
+/// such tolerances take the general path.
+const MIN_GRID_TOL_M: f32 = 1e-6;
+
+/// Sub-cell edge for tolerance `tol` (module doc): two points of one sub-cell are neighbours.
+fn subcell_edge_m(tol: f32) -> f64 {
+    tol as f64 / 3f64.sqrt() * (1.0 - 1e-3)
+}
+
+/// Whether some point of `a` and some point of `b` are within `tol`.
+#[inline]
+fn any_pair_within(a: &[Point3<f32>], b: &[Point3<f32>], tol: f32) -> bool {
+    a.iter()
+        .any(|pa| b.iter().any(|pb| within_tolerance(pa, pb, tol)))
 }
 
 fn grid_components(
@@ -125,7 +146,7 @@ fn grid_components(
     g: &PackedGrid,
     tol: f32,
     meter: &mut crate::outcome::BudgetMeter,
-) -> (Vec<u32>, Dsu) {
+) -> (Vec<u32>, Vec<u32>) {
     let mut keyed: Vec<(u64, u32)> = finite
         .iter()
         .map(|&i| (g.key(&pts[i as usize]), i))
@@ -133,59 +154,65 @@ fn grid_components(
     keyed.sort_unstable();
     let order: Vec<u32> = keyed.iter().map(|k| k.1).collect();
     let sp: Vec<Point3<f32>> = order.iter().map(|&i| pts[i as usize]).collect();
-    // Cells: unique keys and their [start, end) ranges in cell order.
+    // Sub-cells: unique keys and their [start, end) ranges in cell order.
     let mut keys: Vec<u64> = Vec::new();
     let mut starts: Vec<u32> = Vec::new();
+    let mut cell_of: Vec<u32> = Vec::with_capacity(keyed.len());
     for (k, &(key, _)) in keyed.iter().enumerate() {
         if keys.last() != Some(&key) {
             keys.push(key);
             starts.push(k as u32);
         }
+        cell_of.push(keys.len() as u32 - 1);
     }
     starts.push(keyed.len() as u32);
     drop(keyed);
-    let mut dsu = Dsu::new(sp.len());
-    // Forward half of the 26-neighbourhood: (dx, dy) rows after (0, 0), plus (0, 0, +1).
-    let rows: [(i64, i64); 4] = [(0, 1), (1, -1), (1, 0), (1, 1)];
-    let link = |dsu: &mut Dsu, a: std::ops::Range<usize>, b: std::ops::Range<usize>, same: bool| {
-        for i in a.clone() {
-            let pi = sp[i];
-            let lo = if same { i + 1 } else { b.start };
-            for (j, pj) in sp.iter().enumerate().take(b.end).skip(lo) {
-                if within_tolerance(&pi, pj, tol) {
-                    let ri = dsu.find(i as u32);
-                    let rj = dsu.find(j as u32);
-                    if ri != rj {
-                        dsu.union_roots(ri, rj);
-                    }
-                }
+    let mut dsu = Dsu::new(keys.len());
+    let range = |c: usize| starts[c] as usize..starts[c + 1] as usize;
+    // Forward rows of the +-2 neighbourhood: (dx, dy) after (0, 0) in key order, each over
+    // dz in -2..=2; the (0, 0) row itself is the next cells of the same column (dz = 1, 2).
+    let mut rows: Vec<(i64, i64)> = Vec::new();
+    for dx in 0..=2i64 {
+        for dy in -2..=2i64 {
+            if dx > 0 || dy > 0 {
+                rows.push((dx, dy));
             }
         }
+    }
+    // One cursor per row: the first key of the row's window only grows with `key`.
+    let mut cursor = vec![0usize; rows.len()];
+    let link = |dsu: &mut Dsu, c: usize, n: usize| {
+        let (ra, rb) = (dsu.find(c as u32), dsu.find(n as u32));
+        if ra != rb && any_pair_within(&sp[range(c)], &sp[range(n)], tol) {
+            dsu.union_roots(ra, rb);
+        }
     };
-    let range = |c: usize| starts[c] as usize..starts[c + 1] as usize;
     for c in 0..keys.len() {
-        let r = range(c);
-        if !meter.charge(r.len() as u64) {
+        if !meter.charge(range(c).len() as u64) {
             break;
         }
         let key = keys[c];
-        link(&mut dsu, r.clone(), r.clone(), true);
-        // (0, 0, +1) is the next cell if present.
-        let up = PackedGrid::offset(key, 0, 0, 1);
-        if c + 1 < keys.len() && keys[c + 1] == up {
-            link(&mut dsu, r.clone(), range(c + 1), false);
+        let column_end = PackedGrid::offset(key, 0, 0, 2);
+        let mut n = c + 1;
+        while n < keys.len() && keys[n] <= column_end {
+            link(&mut dsu, c, n);
+            n += 1;
         }
-        for &(dx, dy) in &rows {
-            let first = PackedGrid::offset(key, dx, dy, -1);
-            let last = PackedGrid::offset(key, dx, dy, 1);
-            let mut n = keys.partition_point(|&k| k < first);
+        for (&(dx, dy), cur) in rows.iter().zip(cursor.iter_mut()) {
+            let first = PackedGrid::offset(key, dx, dy, -2);
+            let last = PackedGrid::offset(key, dx, dy, 2);
+            while *cur < keys.len() && keys[*cur] < first {
+                *cur += 1;
+            }
+            let mut n = *cur;
             while n < keys.len() && keys[n] <= last {
-                link(&mut dsu, r.clone(), range(n), false);
+                link(&mut dsu, c, n);
                 n += 1;
             }
         }
     }
-    (order, dsu)
+    let roots = cell_of.iter().map(|&c| dsu.find(c)).collect();
+    (order, roots)
 }
 
 /// General path (tolerance not positive, or coordinates spanning more than 2^21 cells): one
@@ -195,12 +222,13 @@ fn kd_components(
     finite: &[u32],
     tol: f32,
     meter: &mut crate::outcome::BudgetMeter,
-) -> (Vec<u32>, Dsu) {
+) -> (Vec<u32>, Vec<u32>) {
     let order = finite.to_vec();
     let sp: Vec<Point3<f32>> = order.iter().map(|&i| pts[i as usize]).collect();
     let mut dsu = Dsu::new(sp.len());
     if !(tol >= 0.0 && tol.is_finite()) {
-        return (order, dsu); // NaN / negative / infinite tolerance: nothing is a neighbour
+        // NaN / negative / infinite tolerance: nothing is a neighbour.
+        return (order, (0..sp.len() as u32).collect());
     }
     let index = KdIndex::build(&sp);
     let mut nbrs = Vec::new();
@@ -221,14 +249,16 @@ fn kd_components(
             }
         }
     }
-    (order, dsu)
+    let roots = (0..sp.len() as u32).map(|k| dsu.find(k)).collect();
+    (order, roots)
 }
 
-fn collect(n_all: usize, order: &[u32], mut dsu: Dsu, params: &EceParams) -> Vec<Vec<usize>> {
-    // Root (in DSU numbering) of each original index.
+/// Clusters from the component `roots[k]` (< `order.len()`) of each point `order[k]`.
+fn collect(n_all: usize, order: &[u32], roots: &[u32], params: &EceParams) -> Vec<Vec<usize>> {
+    // Component of each original index.
     let mut root_of = vec![u32::MAX; n_all];
-    for (k, &i) in order.iter().enumerate() {
-        root_of[i as usize] = dsu.find(k as u32);
+    for (&r, &i) in roots.iter().zip(order) {
+        root_of[i as usize] = r;
     }
     // Clusters numbered by their smallest original index (ascending scan).
     let mut id_of_root = vec![u32::MAX; order.len()];
@@ -276,7 +306,8 @@ pub fn euclidean_clusters_brute_force(cloud: &Cloud, params: &EceParams) -> Vec<
             }
         }
     }
-    collect(pts.len(), &finite, dsu, params)
+    let roots: Vec<u32> = (0..n as u32).map(|k| dsu.find(k)).collect();
+    collect(pts.len(), &finite, &roots, params)
 }
 
 #[cfg(test)]

@@ -41,7 +41,15 @@ impl PackedGrid {
 
     /// A grid for the finite points of `points`, or `None` when their cell range does not fit
     /// 21 bits per axis (then callers use a slower general path) or there is no finite point.
+    /// One spare cell on each side: [`Self::offset`] by -1..=1 stays in range.
     pub fn fit(points: &[Point3<f32>], cell_m: f64) -> Option<PackedGrid> {
+        Self::fit_spare(points, cell_m, 1)
+    }
+
+    /// [`Self::fit`] with `spare` (1..=4) spare cells on each side: [`Self::offset`] by
+    /// `-spare..=spare` stays in range.
+    pub fn fit_spare(points: &[Point3<f32>], cell_m: f64, spare: i64) -> Option<PackedGrid> {
+        let spare = spare.clamp(1, 4);
         if !(cell_m > 0.0 && cell_m.is_finite()) {
             return None;
         }
@@ -60,12 +68,12 @@ impl PackedGrid {
         if lo[0] == i64::MAX {
             return None;
         }
-        // Keep one spare cell on each side so that neighbour offsets never under/overflow.
+        // Keep spare cells on each side so that neighbour offsets never under/overflow.
         for a in 0..3 {
-            if hi[a].checked_sub(lo[a])? >= (AXIS_MASK as i64) - 2 {
+            if hi[a].checked_sub(lo[a])? >= (AXIS_MASK as i64) - 2 * spare {
                 return None;
             }
-            lo[a] -= 1;
+            lo[a] -= spare;
         }
         Some(PackedGrid { cell_m, min: lo })
     }
@@ -85,8 +93,8 @@ impl PackedGrid {
         self.pack(Self::cell(p, self.cell_m))
     }
 
-    /// Key of the cell offset by `(dx, dy, dz)` from `key` (offsets in -1..=1; in range by the
-    /// spare cells).
+    /// Key of the cell offset by `(dx, dy, dz)` from `key` (offsets within the grid's spare
+    /// cells, see [`Self::fit_spare`]).
     #[inline]
     pub fn offset(key: u64, dx: i64, dy: i64, dz: i64) -> u64 {
         let x = ((key >> (2 * AXIS_BITS)) & AXIS_MASK) as i64 + dx;

@@ -40,7 +40,7 @@ use super::pool::{with_pool, Abandon};
 use nalgebra::Point3;
 
 /// Target points per leaf of [`NnTree::build`] (leaves hold between `LEAF / 2` and `LEAF`
-/// points): suits the k-NN searches of ICP.
+/// points).
 pub const LEAF: usize = 16;
 
 /// Leaf size for 1-NN batch queries ([`NnTree::build_with_leaf`], [`NnTree::nearest_batch`]):
@@ -620,6 +620,21 @@ impl NnTree {
     /// `bound2` only speeds the search up as long as it is at least the `K`-th nearest squared
     /// distance (e.g. the largest distance to `K` known points).
     pub fn nearest_k_slots<const K: usize>(&self, q: &[f32; 3], bound2: f32) -> [Cand; K] {
+        self.nearest_k_slots_near::<K>(q, bound2, NONE)
+    }
+
+    /// [`Self::nearest_k_slots`] warm-started from the leaf of `hint` (any slot near `q`, e.g.
+    /// one found by an earlier search nearby; `NONE` or an invalid slot: from the root): the
+    /// search starts at the deepest ancestor of that leaf whose cell contains `q` with `f32`
+    /// squared gaps to all its planes above `bound2`, so every point within `bound2` (ties
+    /// included) lies in its subtree (as in [`Self::nearest_batch`]), and a leaf whose tight
+    /// point box is farther than the current `K`-th distance is not scanned. Same answer.
+    pub fn nearest_k_slots_near<const K: usize>(
+        &self,
+        q: &[f32; 3],
+        bound2: f32,
+        hint: u32,
+    ) -> [Cand; K] {
         let mut b = Best::<K> {
             d2: [bound2; K],
             slot: [NONE; K],
@@ -627,12 +642,25 @@ impl NnTree {
         };
         if self.len > 0 && K > 0 {
             let cap = self.cap;
+            let start = if self.is_slot(hint) && bound2.is_finite() {
+                self.start_node(
+                    (1usize << self.depth) + hint as usize / (3 * cap),
+                    q,
+                    bound2,
+                )
+            } else {
+                1
+            };
+            let q4 = [q[0], q[1], q[2], 0.0];
             self.search(
                 q,
                 bound2,
-                1,
+                start,
                 &mut [Entry::default(); 32],
                 |k, r2: &mut f32| {
+                    if leaf_box_lb(&self.leaf_boxes[k], &q4) > *r2 {
+                        return;
+                    }
                     let base = k * 3 * cap;
                     let block = &self.coords[base..base + 3 * cap];
                     let (xs, rest) = block.split_at(cap);

@@ -16,6 +16,9 @@ pub enum BenchCmd {
     Sea(crate::bench_plant::SeaArgs),
     /// Organ segmentation (includes SEA).
     Segment(crate::bench_plant::SegmentArgs),
+    /// Write the synthetic benchmark clouds as PLY files, so peer libraries can be timed on
+    /// exactly the same points (`tools/peers/`).
+    Export(crate::bench_core::ExportArgs),
 }
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
@@ -26,5 +29,6 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Knn(a) => crate::bench_core::knn(a),
         BenchCmd::Sea(a) => crate::bench_plant::sea(a),
         BenchCmd::Segment(a) => crate::bench_plant::segment(a),
+        BenchCmd::Export(a) => crate::bench_core::export(a),
     }
 }

@@ -104,6 +104,21 @@ pub struct KnnArgs {
     pub threads: usize,
 }
 
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// Points of the synthetic plant.
+    #[arg(long, default_value_t = 300_000)]
+    pub synthetic: usize,
+    #[arg(long, default_value_t = 0.001)]
+    pub noise_m: f64,
+    /// k-NN queries (strided from the target, moved 2 deg / 1 cm, as `bench knn` makes them).
+    #[arg(long, default_value_t = 100_000)]
+    pub queries: usize,
+    /// Output folder (created).
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+}
+
 fn threads(requested: usize) -> usize {
     if requested > 0 {
         requested
@@ -142,7 +157,49 @@ fn load_input(i: &Input) -> anyhow::Result<(Cloud, String)> {
     }
 }
 
-/// Runs `f` `repeat` times; returns (median_ms, min_ms, last result).
+/// The default k-NN queries: `n` points strided from `cloud`, moved by [`bench_motion`].
+fn knn_queries(cloud: &Cloud, n: usize) -> Cloud {
+    let mut q = Cloud::from_points(
+        (0..n)
+            .map(|i| cloud.points()[(i as u64 * cloud.len() as u64 / n.max(1) as u64) as usize])
+            .collect(),
+    );
+    q.transform(&bench_motion());
+    q
+}
+
+/// The ICP benchmark pair of `--synthetic n`: (source, target), the source an independent
+/// sample moved by the inverse of [`bench_motion`].
+fn icp_pair(n: usize, noise_m: f64) -> (Cloud, Cloud) {
+    let target = bench_plant(n, noise_m, 1);
+    let mut source = bench_plant(n, noise_m, 2);
+    source.transform(&bench_motion().inverse());
+    (source, target)
+}
+
+/// `bench export`: `target.ply` (the `--synthetic` input of every bench, seed 1),
+/// `icp_source.ply` (the ICP source) and `knn_queries.ply`, binary little-endian float xyz.
+pub fn export(a: ExportArgs) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let (source, target) = icp_pair(a.synthetic, a.noise_m);
+    let queries = knn_queries(&target, a.queries);
+    for (name, c) in [
+        ("target.ply", &target),
+        ("icp_source.ply", &source),
+        ("knn_queries.ply", &queries),
+    ] {
+        let p = a.out.join(name);
+        planner::io::write_ply_file(&p, c).with_context(|| format!("writing {}", p.display()))?;
+    }
+    println!(
+        "{}",
+        json!({"op": "export", "out": a.out, "synthetic": a.synthetic, "noise_m": a.noise_m,
+               "target_points": target.len(), "icp_source_points": source.len(),
+               "knn_queries": queries.len()})
+    );
+    Ok(())
+}
+
 /// Median and minimum of `ms` (sorted in place).
 fn median_min(ms: &mut [f64]) -> (f64, f64) {
     ms.sort_by(f64::total_cmp);
@@ -155,6 +212,7 @@ fn median_min(ms: &mut [f64]) -> (f64, f64) {
     (median, ms[0])
 }
 
+/// Runs `f` `repeat` times; returns (median_ms, min_ms, last result).
 fn time<T>(repeat: usize, mut f: impl FnMut() -> T) -> (f64, f64, T) {
     let mut ms = Vec::new();
     let mut last = None;
@@ -177,9 +235,7 @@ pub fn icp(a: IcpArgs) -> anyhow::Result<()> {
     let (source, target, input) = match (&a.source, &a.target, a.synthetic) {
         (Some(s), Some(t), None) => (load(s)?, load(t)?, format!("{s} -> {t}")),
         (None, None, Some(n)) => {
-            let target = bench_plant(n, a.noise_m, 1);
-            let mut source = bench_plant(n, a.noise_m, 2);
-            source.transform(&bench_motion().inverse());
+            let (source, target) = icp_pair(n, a.noise_m);
             (source, target, format!("synthetic:{n}:noise={}", a.noise_m))
         }
         _ => bail!("give --source and --target, or --synthetic N"),
@@ -270,18 +326,7 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
     }
     let queries: Vec<Point3<f32>> = match &a.query_file {
         Some(p) => load(p)?.points().to_vec(),
-        None => {
-            let mut q = Cloud::from_points(
-                (0..a.queries)
-                    .map(|i| {
-                        cloud.points()
-                            [(i as u64 * cloud.len() as u64 / a.queries.max(1) as u64) as usize]
-                    })
-                    .collect(),
-            );
-            q.transform(&bench_motion());
-            q.points().to_vec()
-        }
+        None => knn_queries(&cloud, a.queries).points().to_vec(),
     };
     let n_threads = threads(a.threads);
     // The product's exact 1-NN tree (`NnTree`, used by ICP) and, for comparison in the same

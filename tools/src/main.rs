@@ -9,6 +9,7 @@ mod bench_core;
 mod bench_ik;
 mod bench_plant;
 mod dump;
+mod eval_rows;
 mod eval_seg;
 mod sim_frame;
 mod tm;
@@ -48,6 +49,8 @@ enum Cmd {
     Dump(dump::Args),
     /// Confusion matrix of the rt planner's organ segmentation on a ground-truth-labelled cloud.
     EvalSeg(eval_seg::Args),
+    /// Issue-6 accuracy pooled over the plants of several simulated runs' report.json.
+    EvalRows(eval_rows::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -62,5 +65,6 @@ fn main() -> anyhow::Result<()> {
         Cmd::Audit(a) => audit::run(a),
         Cmd::Dump(a) => dump::run(a),
         Cmd::EvalSeg(a) => eval_seg::run(a),
+        Cmd::EvalRows(a) => eval_rows::run(a),
     }
 }

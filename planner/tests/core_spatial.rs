@@ -139,6 +139,60 @@ fn ece_boundary_ties_are_inclusive_and_identical() {
 }
 
 #[test]
+fn ece_and_voxels_far_from_the_origin_and_extreme_tolerances() {
+    // Cell indices beyond i64 (floor saturates): distinct far points must not share a cell,
+    // on any axis and sign, and nothing panics (review finding).
+    for p in [
+        [0.0f32, 1e17, 0.0],
+        [0.0, 0.0, 1e17],
+        [-1e17, 0.0, 0.0],
+        [1e17, 0.0, 0.0],
+    ] {
+        let far = Cloud::from_points(vec![
+            Point3::new(p[0], p[1], p[2]),
+            Point3::new(2.0 * p[0], 2.0 * p[1], 2.0 * p[2]),
+        ]);
+        let e = EceParams::new(0.01, 1);
+        assert_eq!(
+            euclidean_clusters(&far, &e),
+            euclidean_clusters_brute_force(&far, &e),
+            "{p:?}"
+        );
+        assert_eq!(euclidean_clusters(&far, &e).len(), 2, "{p:?}");
+        assert_eq!(voxel_downsample(&far, 0.005).len(), 2, "{p:?}");
+        // ... also behind a first point near the origin (the voxel fast path's reference).
+        let mut pts = vec![Point3::new(0.0, 0.0, 0.0)];
+        pts.extend_from_slice(far.points());
+        assert_eq!(
+            voxel_downsample(&Cloud::from_points(pts), 0.005).len(),
+            3,
+            "{p:?}"
+        );
+    }
+    // Negative tolerance joins nothing; an overflowing one is the largest finite-square one.
+    let pair = Cloud::from_points(vec![
+        Point3::new(0.0, 0.0, 0.0),
+        Point3::new(0.005, 0.0, 0.0),
+    ]);
+    for tol in [-0.01f32, f32::NEG_INFINITY] {
+        let e = EceParams::new(tol, 1);
+        assert_eq!(euclidean_clusters(&pair, &e).len(), 2, "{tol}");
+        assert_eq!(euclidean_clusters_brute_force(&pair, &e).len(), 2, "{tol}");
+    }
+    let wide = Cloud::from_points(vec![
+        Point3::new(0.0, 0.0, 0.0),
+        Point3::new(1e19, 0.0, 0.0),
+        Point3::new(1e20, 0.0, 0.0),
+    ]);
+    for tol in [2e19f32, f32::INFINITY] {
+        let e = EceParams::new(tol, 1);
+        let fast = euclidean_clusters(&wide, &e);
+        assert_eq!(fast, euclidean_clusters_brute_force(&wide, &e), "{tol}");
+        assert_eq!(fast, vec![vec![0, 1], vec![2]], "{tol}");
+    }
+}
+
+#[test]
 fn ece_order_size_limits_and_degenerate_tolerances() {
     // Sizes 3, 5, 3, 1 built left to right; the 3-clusters are ordered by smallest index.
     let mut pts = Vec::new();

@@ -35,6 +35,7 @@ def read_ply(path):
 def timed(repeat, f):
     ms, out = [], None
     for _ in range(repeat):
+        out = None  # free the previous result outside the timed region (as `phenotool bench`)
         t0 = time.perf_counter()
         out = f()
         ms.append((time.perf_counter() - t0) * 1e3)

@@ -6,8 +6,8 @@ the same machine, in the same session. Prints one JSON line per operation, like 
     phenotool bench export --out DIR
     python3 tools/peers/small_gicp_peer.py DIR [--threads 2] [--repeat 11]
 
-Timing covers the library call only (numpy -> small_gicp conversion of the inputs is done once,
-outside the timed region, where the API allows it; the 1-NN call returns numpy arrays).
+Timing covers the library call only: inputs are converted to small_gicp point clouds once,
+outside the timed region, except the 1-NN queries (its batch search takes numpy arrays only).
 """
 import argparse
 import json
@@ -32,13 +32,16 @@ def main():
 
     if "knn" in ops:
         queries = read_ply(f"{a.dir}/knn_queries.ply")
-        bmed, bmin, tree = timed(a.repeat, lambda: small_gicp.KdTree(target, num_threads=a.threads))
+        tpc = small_gicp.PointCloud(target)  # conversion outside the timed build
+        bmed, bmin, tree = timed(a.repeat, lambda: small_gicp.KdTree(tpc, num_threads=a.threads))
+        # The fixed 1-NN search (not the k-NN one), the counterpart of `NnTree::nearest_batch`.
         qmed, qmin, (idx, d2) = timed(
-            a.repeat, lambda: tree.batch_knn_search(queries, 1, num_threads=a.threads))
+            a.repeat, lambda: tree.batch_nearest_neighbor_search(queries, num_threads=a.threads))
+        d2 = np.asarray(d2).reshape(-1)
         print(json.dumps({**base, "op": "knn", "queries": len(queries), "k": 1,
                           "build_median_ms": bmed, "build_min_ms": bmin,
                           "query_median_ms": qmed, "query_min_ms": qmin,
-                          "sum_dist": float(np.sqrt(d2[:, 0]).sum())}))
+                          "sum_dist": float(np.sqrt(d2).sum())}))
 
     if "voxel" in ops:
         pc = small_gicp.PointCloud(target)
@@ -56,7 +59,7 @@ def main():
             moved = source @ T[:3, :3].T + T[:3, 3]
             _, d2 = check_tree.batch_knn_search(moved, 1, num_threads=a.threads)
             d2 = d2[:, 0]
-            inl = d2 <= 0.02 ** 2
+            inl = d2 < 0.02 ** 2  # strict, as ICP's correspondences
             return float(np.sqrt(d2[inl].mean())), float(inl.mean())
 
         # Default convergence test, and one forced to the full 30 iterations (as `bench icp`

@@ -417,6 +417,8 @@ pub fn knn(a: KnnArgs) -> anyhow::Result<()> {
             "op": "knn", "input": input, "points": cloud.len(), "queries": queries.len(), "k": a.k,
             "index": if a.k == 1 { "NnTree::nearest_batch" } else { "KdIndex(kiddo)" },
             "build_median_ms": build_median, "build_min_ms": build_min,
+            // `NnTree` builds its two top subtrees in parallel whenever 2 cores exist.
+            "build_threads": if threads(0) > 1 { 2 } else { 1 },
             "median_ms": median, "min_ms": min, "repeat": a.repeat, "threads": n_threads,
             "sum_dist": sum,
             "per_query_median_ms": q_median, "per_query_min_ms": q_min, "per_query_sum_dist": q_sum,

@@ -10,6 +10,10 @@
 //! `f32` `tol*tol` — the boundary is *inclusive*. The fast path and the brute-force reference use
 //! this one predicate, so their clusters are identical, ties included.
 //!
+//! **Tolerance domain** ([`effective_tolerance`]): a NaN or negative tolerance joins nothing
+//! (every finite point is its own cluster); a tolerance whose `f32` square overflows (`+inf`
+//! included) is taken as the largest one with a finite square.
+//!
 //! Fast path (instead of one radius query per point; the grid-DBSCAN idea): hash the points into
 //! cubic sub-cells of edge `e = tol / sqrt(3) * (1 - 1e-3)`, so that any two points of one
 //! sub-cell are within `tol` under the `f32` predicate (true distance `< sqrt(3) e`, far more
@@ -91,14 +95,15 @@ pub fn euclidean_clusters(cloud: &Cloud, params: &EceParams) -> Vec<Vec<usize>> 
 }
 
 /// [`euclidean_clusters`] under a budget. On exhaustion the result holds the components found so
-/// far (a finer partition of the true clusters: pairs not yet examined are not joined).
+/// far (a finer partition of the true clusters: sub-cells not yet processed are not joined to
+/// their neighbours).
 pub fn euclidean_clusters_budgeted(
     cloud: &Cloud,
     params: &EceParams,
     budget: Budget,
 ) -> Outcome<Vec<Vec<usize>>> {
     let pts = cloud.points();
-    let tol = params.tolerance_m;
+    let tol = effective_tolerance(params.tolerance_m);
     let mut meter = budget.start();
     let finite: Vec<u32> = (0..pts.len() as u32)
         .filter(|&i| {
@@ -122,6 +127,21 @@ pub fn euclidean_clusters_budgeted(
         status: meter.status(),
         quanta_used: meter.used(),
     }
+}
+
+/// The tolerance the predicate is applied with (module doc, "Tolerance domain"): NaN and
+/// negative tolerances join nothing (returned as NaN, for which [`within_tolerance`] is always
+/// false); tolerances whose `f32` square overflows (up to `+inf`) become the largest tolerance
+/// with a finite square (pairs whose squared distance overflows are then not neighbours).
+pub fn effective_tolerance(tol_m: f32) -> f32 {
+    if tol_m.is_nan() || tol_m < 0.0 {
+        return f32::NAN;
+    }
+    let mut t = tol_m.min(f32::MAX.sqrt());
+    while (t * t).is_infinite() {
+        t = f32::from_bits(t.to_bits() - 1);
+    }
+    t
 }
 
 /// Below this tolerance the sub-cell argument could meet `f32` underflow of squared distances;
@@ -227,7 +247,7 @@ fn kd_components(
     let sp: Vec<Point3<f32>> = order.iter().map(|&i| pts[i as usize]).collect();
     let mut dsu = Dsu::new(sp.len());
     if !(tol >= 0.0 && tol.is_finite()) {
-        // NaN / negative / infinite tolerance: nothing is a neighbour.
+        // NaN (also for a negative tolerance, see `effective_tolerance`): nothing is a neighbour.
         return (order, (0..sp.len() as u32).collect());
     }
     let index = KdIndex::build(&sp);
@@ -291,13 +311,10 @@ pub fn euclidean_clusters_brute_force(cloud: &Cloud, params: &EceParams) -> Vec<
         .collect();
     let n = finite.len();
     let mut dsu = Dsu::new(n);
+    let tol = effective_tolerance(params.tolerance_m);
     for a in 0..n {
         for b in a + 1..n {
-            if within_tolerance(
-                &pts[finite[a] as usize],
-                &pts[finite[b] as usize],
-                params.tolerance_m,
-            ) {
+            if within_tolerance(&pts[finite[a] as usize], &pts[finite[b] as usize], tol) {
                 let ra = dsu.find(a as u32);
                 let rb = dsu.find(b as u32);
                 if ra != rb {

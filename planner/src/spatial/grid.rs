@@ -7,6 +7,9 @@ use std::hash::{BuildHasherDefault, Hasher};
 /// Bits per axis of a packed key (3 x 21 = 63 bits).
 pub const AXIS_BITS: u32 = 21;
 const AXIS_MASK: u64 = (1 << AXIS_BITS) - 1;
+/// Cell indices at or beyond this magnitude are refused by [`PackedGrid::fit_spare`] (far below
+/// the `i64` saturation of [`floor_i64`], far above any real cloud).
+const SATURATION_GUARD: u64 = 1 << 62;
 
 /// `x.floor() as i64`, bit for bit (saturating; NaN -> 0), without the `floor` library call
 /// that baseline x86-64 (no SSE4.1) would make for every coordinate.
@@ -55,17 +58,23 @@ impl PackedGrid {
         }
         let mut lo = [i64::MAX; 3];
         let mut hi = [i64::MIN; 3];
+        let mut any = false;
         for p in points {
             if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
                 continue;
             }
             let c = Self::cell(p, cell_m);
+            // `floor_i64` saturates far out: distinct cells would share an index.
+            if c.iter().any(|&k| k.unsigned_abs() >= SATURATION_GUARD) {
+                return None;
+            }
+            any = true;
             for a in 0..3 {
                 lo[a] = lo[a].min(c[a]);
                 hi[a] = hi[a].max(c[a]);
             }
         }
-        if lo[0] == i64::MAX {
+        if !any {
             return None;
         }
         // Keep spare cells on each side so that neighbour offsets never under/overflow.
@@ -73,7 +82,7 @@ impl PackedGrid {
             if hi[a].checked_sub(lo[a])? >= (AXIS_MASK as i64) - 2 * spare {
                 return None;
             }
-            lo[a] -= spare;
+            lo[a] = lo[a].checked_sub(spare)?;
         }
         Some(PackedGrid { cell_m, min: lo })
     }

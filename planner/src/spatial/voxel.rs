@@ -5,7 +5,7 @@
 //!
 //! Fast path: packed 63-bit voxel keys in a hash map with a cheap deterministic hasher, then a
 //! sort of the occupied voxels only. Clouds spanning more than 2^21 voxels per axis take a
-//! general path with `(i64, i64, i64)` keys (same output).
+//! general path with exact (ordered `f64` floor) keys (same output).
 
 use super::grid::{KeyHash, PackedGrid, AXIS_BITS};
 use crate::cloud::{Channels, Cloud};
@@ -57,6 +57,14 @@ fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>, V
     let first = pts
         .iter()
         .find(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
+    // A saturated (far-out) reference cell would alias its neighbours; then the general path.
+    // Any other point with a saturated cell is > 2^61 cells from a reference below 2^62, so it
+    // fails the 21-bit range test below.
+    let first = first.filter(|f| {
+        PackedGrid::cell(f, leaf)
+            .iter()
+            .all(|k| k.unsigned_abs() < 1 << 62)
+    });
     if let Some(f) = first {
         let r = PackedGrid::cell(f, leaf);
         const BIAS: i64 = 1 << (AXIS_BITS - 1);
@@ -72,10 +80,23 @@ fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>, V
         }
     }
     downsample_by(cloud, with_map, |p| {
-        let c = PackedGrid::cell(p, leaf);
-        Some((c[0], c[1], c[2]))
+        let c = |v: f32| ordered_floor(v as f64 / leaf);
+        Some((c(p.x), c(p.y), c(p.z)))
     })
     .expect("general keys never fail")
+}
+
+/// `floor(q)` as a `u64` whose order is the numeric order (sign-magnitude flip of the `f64`
+/// bits, `-0` as `+0`): the general path's voxel index, exact where an `i64` index would
+/// saturate (|q| >= 2^63, far-away points would share a voxel).
+#[inline]
+fn ordered_floor(q: f64) -> u64 {
+    let b = (q.floor() + 0.0).to_bits();
+    if b >> 63 == 1 {
+        !b
+    } else {
+        b | (1 << 63)
+    }
 }
 
 /// Downsampling with keys from `key`; `None` as soon as `key` fails for a point. The map is

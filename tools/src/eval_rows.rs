@@ -74,11 +74,13 @@ pub fn pool(
     let list: Vec<PlantReport> = with.iter().map(|(_, p)| (*p).clone()).collect();
     let s = AccuracySummary::compute(&list, eta_sp_th)
         .unwrap_or_else(|| unreachable!("plants with truth exist"));
-    let count = |f: &dyn Fn(&PlantReport) -> bool| list.iter().filter(|p| f(p)).count();
-    let nodes_exact = count(&|p| p.nodes == p.truth.as_ref().map(|t| t.nodes));
-    let leaves_exact = count(&|p| p.leaf_count == p.truth.as_ref().map(|t| t.leaf_count));
-    let eta_ok = count(&|p| p.eta_sp_final.is_some_and(|e| e >= eta_sp_th));
-    let done = count(&|p| p.status.as_str() == "done");
+    // Counts from the summary's fractions (one definition of "exact" and "ok": rt's).
+    let n = list.len() as f64;
+    let count = |frac: Option<f64>| (frac.unwrap_or(0.0) * n).round() as usize;
+    let nodes_exact = count(s.nodes_exact_frac);
+    let leaves_exact = count(s.leaf_count_exact_frac);
+    let eta_ok = count(s.eta_sp_ok_frac);
+    let done = list.iter().filter(|p| p.status.as_str() == "done").count();
     let node_err_sum: u32 = list
         .iter()
         .filter_map(|p| Some(p.nodes?.abs_diff(p.truth.as_ref()?.nodes)))

@@ -7,9 +7,6 @@ use std::hash::{BuildHasherDefault, Hasher};
 /// Bits per axis of a packed key (3 x 21 = 63 bits).
 pub const AXIS_BITS: u32 = 21;
 const AXIS_MASK: u64 = (1 << AXIS_BITS) - 1;
-/// Cell indices at or beyond this magnitude are refused by [`PackedGrid::fit_spare`] (far below
-/// the `i64` saturation of [`floor_i64`], far above any real cloud).
-const SATURATION_GUARD: u64 = 1 << 62;
 
 /// `x.floor() as i64`, bit for bit (saturating; NaN -> 0), without the `floor` library call
 /// that baseline x86-64 (no SSE4.1) would make for every coordinate.
@@ -42,6 +39,14 @@ impl PackedGrid {
         ]
     }
 
+    /// Whether cell `c` is too far out for exact integer indices: [`floor_i64`] saturates near
+    /// 2^63, where distinct cells would share an index (the guard, 2^62, is far above any real
+    /// cloud).
+    #[inline]
+    pub fn is_saturated(c: &[i64; 3]) -> bool {
+        c.iter().any(|k| k.unsigned_abs() >= 1 << 62)
+    }
+
     /// A grid for the finite points of `points`, or `None` when their cell range does not fit
     /// 21 bits per axis (then callers use a slower general path) or there is no finite point.
     /// One spare cell on each side: [`Self::offset`] by -1..=1 stays in range.
@@ -64,8 +69,7 @@ impl PackedGrid {
                 continue;
             }
             let c = Self::cell(p, cell_m);
-            // `floor_i64` saturates far out: distinct cells would share an index.
-            if c.iter().any(|&k| k.unsigned_abs() >= SATURATION_GUARD) {
+            if Self::is_saturated(&c) {
                 return None;
             }
             any = true;

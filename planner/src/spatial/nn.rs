@@ -440,7 +440,6 @@ impl NnTree {
     /// Returns false if abandoned (another worker answered this chunk, see `super::pool`).
     fn batch_run(&self, qs: &[[f32; 3]], res: &mut [Option<(u32, f32)>], ab: &Abandon) -> bool {
         let first_leaf = 1usize << self.depth;
-        let block = 3 * self.cap;
         let mut hint_leaf = None;
         let mut stack = [Entry::default(); 32];
         for (j, (q, r)) in qs.iter().zip(res.iter_mut()).enumerate() {
@@ -464,10 +463,16 @@ impl NnTree {
                 *r = None;
             } else {
                 *r = Some((id, c.d2));
-                hint_leaf = Some(c.slot as usize / block);
+                hint_leaf = Some(self.leaf_of(c.slot));
             }
         }
         true
+    }
+
+    /// The leaf (0-based) whose block holds `slot`.
+    #[inline]
+    fn leaf_of(&self, slot: u32) -> usize {
+        slot as usize / (3 * self.cap)
     }
 
     /// Deepest ancestor of breadth-first node `node` (a leaf: `2^depth + k`) whose cell
@@ -643,11 +648,7 @@ impl NnTree {
         if self.len > 0 && K > 0 {
             let cap = self.cap;
             let start = if self.is_slot(hint) && bound2.is_finite() {
-                self.start_node(
-                    (1usize << self.depth) + hint as usize / (3 * cap),
-                    q,
-                    bound2,
-                )
+                self.start_node((1usize << self.depth) + self.leaf_of(hint), q, bound2)
             } else {
                 1
             };

@@ -58,15 +58,12 @@ fn downsample(cloud: &Cloud, leaf_m: f32, with_map: bool) -> (Cloud, Vec<u32>, V
         .iter()
         .find(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
     // A saturated (far-out) reference cell would alias its neighbours; then the general path.
-    // Any other point with a saturated cell is > 2^61 cells from a reference below 2^62, so it
-    // fails the 21-bit range test below.
-    let first = first.filter(|f| {
-        PackedGrid::cell(f, leaf)
-            .iter()
-            .all(|k| k.unsigned_abs() < 1 << 62)
-    });
-    if let Some(f) = first {
-        let r = PackedGrid::cell(f, leaf);
+    // Any other point with a saturated cell is > 2^61 cells from an unsaturated reference, so
+    // it fails the 21-bit range test below.
+    let reference = first
+        .map(|f| PackedGrid::cell(f, leaf))
+        .filter(|r| !PackedGrid::is_saturated(r));
+    if let Some(r) = reference {
         const BIAS: i64 = 1 << (AXIS_BITS - 1);
         let fast = downsample_by(cloud, with_map, |p| {
             let c = PackedGrid::cell(p, leaf);

@@ -441,8 +441,11 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         "end_of_row"
     };
     let t_end = Duration::from_secs_f64(mission_s);
-    // The closing records go last, after any periodic counters logged while the rt thread ended.
-    let t_close = t_end.max(last_logged);
+    // The closing records go last, after any periodic counters logged while the rt thread ended
+    // and after the last telemetry: 1 ns past both, so the logger never places them before
+    // telemetry stamped `t_end` (at equal times the order depended on whether the logger had
+    // already drained that telemetry when these were sent: logs differed run to run).
+    let t_close = t_end.max(last_logged) + Duration::from_nanos(1);
     log_counters(t_close);
     // Wall-clock figures are not deterministic: on the virtual clock the log gets the tick
     // counts only (the report keeps the measured histograms), so logs stay byte-identical.

@@ -80,6 +80,7 @@ pub fn pool(
     let nodes_exact = count(s.nodes_exact_frac);
     let leaves_exact = count(s.leaf_count_exact_frac);
     let eta_ok = count(s.eta_sp_ok_frac);
+    let eta_all_ok = count(s.eta_sp_all_points_ok_frac);
     let done = list.iter().filter(|p| p.status.as_str() == "done").count();
     let node_err_sum: u32 = list
         .iter()
@@ -95,7 +96,7 @@ pub fn pool(
     let line = format!(
         "{} rows, {} plants ({} done): nodes exact {} ({:.0} %, sum |error| {}), leaf count exact {}, \
          median height error {:.2} mm (max {:.1} mm, {} over {:.0} mm), organ labels {:.1} %, \
-         eta_sp >= {} on {}",
+         eta_sp >= {} on {} (against max_z of all points: {})",
         reports.len(),
         list.len(),
         done,
@@ -110,11 +111,13 @@ pub fn pool(
         100.0 * s.organ_accuracy_mean.unwrap_or(f64::NAN),
         eta_sp_th,
         eta_ok,
+        eta_all_ok,
     );
     let json = json!({
         "op": "eval-rows", "rows": reports.len(), "plants": list.len(), "done": done,
         "nodes_exact": nodes_exact, "nodes_abs_error_sum": node_err_sum,
-        "leaf_count_exact": leaves_exact, "eta_sp_ok": eta_ok, "eta_sp_th": eta_sp_th,
+        "leaf_count_exact": leaves_exact, "eta_sp_ok": eta_ok,
+        "eta_sp_all_points_ok": eta_all_ok, "eta_sp_th": eta_sp_th,
         "summary": s, "height_outliers": outliers, "per_row": rows,
     });
     Ok(Pooled { json, line })
@@ -157,11 +160,19 @@ mod tests {
     fn pools_plants_across_rows() {
         let mut no_truth = plant("x", 1, 1, 0.5);
         no_truth.truth = None;
+        // eta against the own top passes on a and b, against max_z(P) only on a.
+        let (mut a, mut b) = (plant("a", 5, 5, 0.501), plant("b", 4, 5, 0.53));
+        (a.eta_sp_final, a.eta_sp_final_all_points) = (Some(0.95), Some(0.9));
+        (b.eta_sp_final, b.eta_sp_final_all_points) = (Some(0.9), Some(0.8));
         let rows = [
-            row(1, vec![plant("a", 5, 5, 0.501), plant("b", 4, 5, 0.53)]),
+            row(1, vec![a, b]),
             row(2, vec![plant("a", 7, 7, 0.497), no_truth]),
         ];
         let p = pool(&rows, 0.85, 0.02).unwrap();
+        assert_eq!(
+            (&p.json["eta_sp_ok"], &p.json["eta_sp_all_points_ok"]),
+            (&2.into(), &1.into())
+        );
         // Three plants with truth (the one without is left out), two exact node counts.
         assert_eq!(
             (&p.json["plants"], &p.json["nodes_exact"]),

@@ -71,6 +71,11 @@ pub struct StemSummary {
     /// SEA stem size in `P_d1` (`N` of the score).
     pub sea_points_d1: usize,
     pub eta_sp: f64,
+    /// Not in the thesis: `eta_sp` against this plant's own top instead of `max_z(P)` (Eq 5.18
+    /// with `h_plant` from the points [`AnalyzeReport::height_own_m`] keeps): the stem top's
+    /// height above `z_base` over the own top's. Differs from `eta_sp` only when a leaf set
+    /// aside as a neighbour's was the highest point of `P`. `None` without a segmentation.
+    pub eta_sp_own: Option<f64>,
     pub score: f64,
     pub d_adj_m: f64,
     /// `eta_sp >= eta_sp_th` reached within the `d_adj` schedule.
@@ -213,6 +218,7 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
         sea_points: index.weight_of(&stem),
         sea_points_d1: stem.len(),
         eta_sp: occ.eta_sp(),
+        eta_sp_own: None,
         score: occ.score(),
         d_adj_m: occ.d_adj_m(),
         accepted: occ.accepted,
@@ -265,28 +271,53 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.leaves = seg.leaves.iter().map(summary).collect();
     report.petioles = seg.petioles.iter().map(summary).collect();
     report.neighbour_leaves = seg.neighbour_leaves.iter().map(summary).collect();
-    report.height_own_m = height_without(
+    let own = height_without(
         &work,
         &index.map,
         &seg.neighbour_leaves,
         &index.d1,
         &seg_cfg.neighbour_stems_xy_m,
     );
+    report.height_own_m = own.map(|o| o.height_m);
+    let stem_top = occ.sea.best().and_then(|c| {
+        c.dense
+            .iter()
+            .filter_map(|&i| index.d1.points().get(i))
+            .map(|p| p.z as f64)
+            .max_by(f64::total_cmp)
+    });
+    report.stem.eta_sp_own = own.and_then(|o| eta_against(stem_top?, index.z_base_m, o.top_z_m));
     report.fruits = seg.fruits.clone();
     report.timings_ms.total = ms(t_all);
     report
 }
 
-/// [`AnalyzeReport::height_own_m`]: `max_z - min(min_z, 0)` over the points of `cloud` except
-/// those whose `P_d1` voxel (`map`) belongs to a cluster of `aside` whose highest voxel lies (in
-/// x/y) nearer one of `neighbours` than the axis x = y = 0. `None` when no point is left.
+/// The extent of a plant's own points ([`height_without`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct OwnExtent {
+    /// Highest own point, z in `{P_i}`.
+    top_z_m: f64,
+    /// `top_z_m - min(min_z, 0)`: the height above the root (Eq 6.20 from the root).
+    height_m: f64,
+}
+
+/// Eq 5.18 with `h_plant = top_z - z_base`: `(stem_top_z - z_base) / h_plant` in [0, 1];
+/// `None` for a flat or inverted plant.
+fn eta_against(stem_top_z_m: f64, z_base_m: f64, top_z_m: f64) -> Option<f64> {
+    let h = top_z_m - z_base_m;
+    (h > 0.0 && stem_top_z_m.is_finite()).then(|| ((stem_top_z_m - z_base_m) / h).clamp(0.0, 1.0))
+}
+
+/// [`AnalyzeReport::height_own_m`]: the extent of the points of `cloud` except those whose
+/// `P_d1` voxel (`map`) belongs to a cluster of `aside` whose highest voxel lies (in x/y) nearer
+/// one of `neighbours` than the axis x = y = 0. `None` when no point is left.
 fn height_without(
     cloud: &Cloud,
     map: &[u32],
     aside: &[super::segment::OrganCluster],
     d1: &Cloud,
     neighbours: &[[f64; 2]],
-) -> Option<f64> {
+) -> Option<OwnExtent> {
     let theirs = |x: f64, y: f64| {
         let own2 = x * x + y * y;
         neighbours
@@ -315,7 +346,10 @@ fn height_without(
             hi = hi.max(p.z);
         }
     }
-    (hi >= lo).then(|| (hi as f64) - (lo as f64).min(0.0))
+    (hi >= lo).then(|| OwnExtent {
+        top_z_m: hi as f64,
+        height_m: (hi as f64) - (lo as f64).min(0.0),
+    })
 }
 
 /// Not in the thesis: [`analyze`] at `cfg.length_scale` and, while no stem is accepted (§3.9,
@@ -538,9 +572,15 @@ mod tests {
         };
         let nb = [[0.0, 0.2]];
         let all = height_without(&cloud, &map, &[], &d1, &nb).unwrap();
-        assert!((all - 0.70).abs() < 1e-6, "{all}");
+        assert!((all.height_m - 0.70).abs() < 1e-6, "{all:?}");
         let own = height_without(&cloud, &map, std::slice::from_ref(&leaf), &d1, &nb).unwrap();
-        assert!((own - 0.50).abs() < 1e-6, "{own}");
+        assert!((own.height_m - 0.50).abs() < 1e-6, "{own:?}");
+        assert!((own.top_z_m - 0.50).abs() < 1e-6, "{own:?}");
+        // eta against the own top: a stem reaching 0.45 of a plant whose own top is 0.50.
+        let eta = eta_against(0.45, 0.0, own.top_z_m).unwrap();
+        assert!((eta - 0.9).abs() < 1e-6, "{eta}");
+        assert!((eta_against(0.45, 0.0, all.top_z_m).unwrap() - 0.45 / 0.70).abs() < 1e-6);
+        assert_eq!(eta_against(0.45, 0.5, 0.5), None);
         // The same leaf on this plant's side of the gap (the neighbour far behind) still counts.
         let far = height_without(
             &cloud,
@@ -549,7 +589,7 @@ mod tests {
             &d1,
             &[[0.0, 0.5]],
         );
-        assert!((far.unwrap() - 0.70).abs() < 1e-6);
+        assert!((far.unwrap().height_m - 0.70).abs() < 1e-6);
         assert_eq!(height_without(&cloud, &[u32::MAX; 5], &[], &d1, &nb), None);
     }
 }

@@ -77,7 +77,12 @@ pub struct PlantRecord {
     pub leaves: Vec<Organ>,
     pub petioles: Vec<Organ>,
     pub eta_sp_stage1: Option<f64>,
+    /// After Stage 2, against the plant's own top ([`planner::plant::StemSummary::eta_sp_own`];
+    /// `eta_sp_final_all_points` when there is no own extent or no segmentation).
     pub eta_sp_final: Option<f64>,
+    /// After Stage 2, Eq 5.18 as SEA computes it: `h_plant = max_z(P)` over every point of
+    /// `P_global`, neighbours' leaves included.
+    pub eta_sp_final_all_points: Option<f64>,
     pub stem_score_stage1: Option<f64>,
     pub stem_score_final: Option<f64>,
     pub rounds: Vec<OcclusionRound>,
@@ -202,6 +207,7 @@ pub fn build(
         petioles: Vec::new(),
         eta_sp_stage1: None,
         eta_sp_final: None,
+        eta_sp_final_all_points: None,
         stem_score_stage1: None,
         stem_score_final: None,
         rounds: Vec::new(),
@@ -234,7 +240,8 @@ pub fn build(
         rec.stem_score_stage1 = Some(first.stem_score);
     }
     if let Some(seg) = w.seg {
-        rec.eta_sp_final = Some(seg.stem.eta_sp);
+        rec.eta_sp_final = Some(seg.stem.eta_sp_own.unwrap_or(seg.stem.eta_sp));
+        rec.eta_sp_final_all_points = Some(seg.stem.eta_sp);
         rec.stem_score_final = Some(seg.stem.score);
         if seg.height_own_m.is_some() {
             rec.height_m = seg.height_own_m;
@@ -262,6 +269,7 @@ pub fn build(
         }
     } else if let Some(last) = w.rounds.last() {
         rec.eta_sp_final = Some(last.eta_sp);
+        rec.eta_sp_final_all_points = Some(last.eta_sp);
         rec.stem_score_final = Some(last.stem_score);
     }
     if write_clouds {

@@ -59,6 +59,7 @@ impl PlantReport {
         r.petioles = rec.petioles.iter().map(|o| organ(o, with_b)).collect();
         r.eta_sp_stage1 = rec.eta_sp_stage1;
         r.eta_sp_final = rec.eta_sp_final;
+        r.eta_sp_final_all_points = rec.eta_sp_final_all_points;
         r.stem_score_before = rec.stem_score_stage1;
         r.stem_score_after = rec.stem_score_final;
         r.d_adj_m = rec.rounds.last().map(|o| o.d_adj_m);
@@ -176,7 +177,7 @@ impl AccuracySummary {
             return None;
         }
         let mut herr: Vec<f64> = Vec::new();
-        let (mut nodes_ok, mut leaves_ok, mut eta_ok) = (0, 0, 0);
+        let (mut nodes_ok, mut leaves_ok, mut eta_ok, mut eta_all_ok) = (0, 0, 0, 0);
         let mut acc = Vec::new();
         let mut node_err = Vec::new();
         // Plants with `truth.nodes_seen` known, those whose every node was seen, and the exact
@@ -206,6 +207,9 @@ impl AccuracySummary {
             if p.eta_sp_final.is_some_and(|e| e >= eta_sp_th) {
                 eta_ok += 1;
             }
+            if p.eta_sp_final_all_points.is_some_and(|e| e >= eta_sp_th) {
+                eta_all_ok += 1;
+            }
             if let Some(a) = p.organ_accuracy {
                 acc.push(a);
             }
@@ -228,6 +232,7 @@ impl AccuracySummary {
             organ_accuracy_mean: (!acc.is_empty())
                 .then(|| acc.iter().sum::<f64>() / acc.len() as f64),
             eta_sp_ok_frac: frac(eta_ok, n),
+            eta_sp_all_points_ok_frac: frac(eta_all_ok, n),
         })
     }
 }

@@ -134,8 +134,9 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
         );
         let _ = writeln!(
             s,
-            "- eta_sp >= threshold after Stage 2: {}",
-            pct(a.eta_sp_ok_frac)
+            "- eta_sp >= threshold after Stage 2: {} (plant height from all points, neighbours' leaves included: {})",
+            pct(a.eta_sp_ok_frac),
+            pct(a.eta_sp_all_points_ok_frac)
         );
     }
     for p in &run.plants {

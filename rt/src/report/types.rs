@@ -151,8 +151,12 @@ pub struct PlantReport {
     pub petioles: Vec<OrganReport>,
     /// Stem/plant height ratio at the first occlusion check (after Stage 1).
     pub eta_sp_stage1: Option<f64>,
-    /// Stem/plant height ratio after Stage 2.
+    /// Stem/plant height ratio after Stage 2, the plant height being its own top (the
+    /// reported `height_m`'s points: leaves set aside as a neighbour's excluded).
     pub eta_sp_final: Option<f64>,
+    /// The same ratio as SEA computes it (Eq 5.18): `h_plant = max_z(P_global)`, a
+    /// neighbour's leaf reaching over this plant's top included.
+    pub eta_sp_final_all_points: Option<f64>,
     /// Stem score (Eq 5.16) before and after Stage 2.
     pub stem_score_before: Option<f64>,
     pub stem_score_after: Option<f64>,
@@ -199,6 +203,7 @@ impl PlantReport {
             petioles: Vec::new(),
             eta_sp_stage1: None,
             eta_sp_final: None,
+            eta_sp_final_all_points: None,
             stem_score_before: None,
             stem_score_after: None,
             d_adj_m: None,
@@ -242,6 +247,10 @@ pub struct AccuracySummary {
     pub organ_accuracy_mean: Option<f64>,
     /// Fraction of plants with `eta_sp_final >= eta_sp_th`.
     pub eta_sp_ok_frac: Option<f64>,
+    /// Fraction of plants with `eta_sp_final_all_points >= eta_sp_th` (plant height
+    /// `max_z(P_global)`, neighbours' leaves included).
+    #[serde(default)]
+    pub eta_sp_all_points_ok_frac: Option<f64>,
 }
 
 /// Tick timing figures for the report (from the flight log's histograms).

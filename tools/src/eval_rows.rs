@@ -9,7 +9,7 @@
 use anyhow::Context;
 use rt::report::{AccuracySummary, PlantReport, RunReport};
 use serde_json::json;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -53,7 +53,12 @@ pub fn pool(
 ) -> anyhow::Result<Pooled> {
     let mut with: Vec<(Option<u64>, &PlantReport)> = Vec::new();
     let mut rows = Vec::new();
+    let mut node_errors = NodeErrors::default();
     for (name, r) in reports {
+        let dir = Path::new(name).parent().unwrap_or(Path::new("."));
+        for p in r.plants.iter().filter(|p| p.truth.is_some()) {
+            node_errors.add(dir, p);
+        }
         let row = AccuracySummary::compute(&r.plants, eta_sp_th);
         rows.push(json!({
             "report": name, "seed": r.seed, "plants": r.plants.len(),
@@ -96,7 +101,7 @@ pub fn pool(
     let line = format!(
         "{} rows, {} plants ({} done): nodes exact {} ({:.0} %, sum |error| {}), leaf count exact {}, \
          median height error {:.2} mm (max {:.1} mm, {} over {:.0} mm), organ labels {:.1} %, \
-         eta_sp >= {} on {} (against max_z of all points: {})",
+         eta_sp >= {} on {} (against max_z of all points: {}); {}",
         reports.len(),
         list.len(),
         done,
@@ -112,6 +117,7 @@ pub fn pool(
         eta_sp_th,
         eta_ok,
         eta_all_ok,
+        node_errors.line(),
     );
     let json = json!({
         "op": "eval-rows", "rows": reports.len(), "plants": list.len(), "done": done,
@@ -119,8 +125,101 @@ pub fn pool(
         "leaf_count_exact": leaves_exact, "eta_sp_ok": eta_ok,
         "eta_sp_all_points_ok": eta_all_ok, "eta_sp_th": eta_sp_th,
         "summary": s, "height_outliers": outliers, "per_row": rows,
+        "node_errors": node_errors.json(),
     });
     Ok(Pooled { json, line })
+}
+
+/// Where the node counts go wrong, pooled over plants: [`crate::eval_seg::node_agreement`] of
+/// each plant's `node_organs` on its `organs` cloud against the simulator's per-point organ
+/// instances in its `truth` cloud (same points, same order). Errors of opposite sign cancel in
+/// an exact count; these do not.
+#[derive(Debug, Default)]
+struct NodeErrors {
+    /// Plants whose two clouds were read and matched.
+    plants: usize,
+    /// Plants with truth whose clouds were missing or did not match (not counted below).
+    skipped: usize,
+    predicted: u64,
+    /// Counted nodes made only of other plants' organs (or of no organ: stem, fruit).
+    foreign: u64,
+    /// Counted nodes holding more than one true node.
+    merging: u64,
+    /// True nodes counted as more than one node.
+    split: u64,
+    /// True nodes with points in the cloud that no counted node holds.
+    missed_seen: u64,
+    /// True nodes with no point in the cloud.
+    unseen: u64,
+}
+
+impl NodeErrors {
+    fn add(&mut self, dir: &Path, p: &PlantReport) {
+        let find = |kind: &str| {
+            p.clouds
+                .iter()
+                .find(|c| c.ends_with(&format!("_{kind}.ply")))
+                .map(|c| dir.join(c))
+        };
+        let (Some(truth), Some(organs)) = (find("truth"), find("organs")) else {
+            self.skipped += 1;
+            return;
+        };
+        let (Ok(t), Ok(o)) = (
+            planner::io::read_cloud_file(&truth),
+            planner::io::read_cloud_file(&organs),
+        ) else {
+            self.skipped += 1;
+            return;
+        };
+        let (Some(tl), Some(ti), Some(ol), Some(oi)) =
+            (t.labels(), t.instances(), o.labels(), o.instances())
+        else {
+            self.skipped += 1;
+            return;
+        };
+        if tl.len() != ol.len() {
+            self.skipped += 1;
+            return;
+        }
+        let v = crate::eval_seg::node_agreement(tl, ti, ol, oi, &p.node_organs);
+        let n = |k: &str| v[k].as_u64().unwrap_or(0);
+        let true_nodes = p.truth.as_ref().map_or(0, |t| u64::from(t.nodes));
+        self.plants += 1;
+        self.predicted += n("predicted");
+        self.foreign += n("foreign");
+        self.merging += n("merging");
+        self.split += n("split");
+        let missed = v["missed"].as_array().map_or(0, |m| m.len() as u64);
+        self.missed_seen += missed;
+        self.unseen += true_nodes.saturating_sub(n("true_nodes_seen"));
+    }
+
+    fn line(&self) -> String {
+        format!(
+            "node errors over {} plants: {} of {} counted nodes foreign, {} merging; true nodes {} split, {} seen but missed, {} unseen{}",
+            self.plants,
+            self.foreign,
+            self.predicted,
+            self.merging,
+            self.split,
+            self.missed_seen,
+            self.unseen,
+            if self.skipped > 0 {
+                format!(" ({} plants without matching clouds)", self.skipped)
+            } else {
+                String::new()
+            }
+        )
+    }
+
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "plants": self.plants, "skipped": self.skipped, "predicted": self.predicted,
+            "foreign": self.foreign, "merging": self.merging, "split": self.split,
+            "missed_seen": self.missed_seen, "unseen": self.unseen,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -186,5 +285,70 @@ mod tests {
         assert_eq!(out.len(), 1);
         assert_eq!(out[0]["plant"], "b");
         assert!(pool(&[row(3, vec![])], 0.85, 0.02).is_err());
+    }
+
+    /// Node errors from a run folder's clouds: a plant whose truth has stem 1000, nodes 1001
+    /// (petiole + leaf) and 1002 (leaf in two clusters), a third true node unseen, and a
+    /// neighbour's leaf 2005; the count groups {P1, L1} (node 1), {L2} (the neighbour's leaf)
+    /// and {L3, L4} (node 2): 3 counted for 3 true, exact, yet one foreign and one unseen.
+    #[test]
+    fn node_errors_from_the_clouds() {
+        use planner::cloud::{Channels, Cloud};
+        use planner::plant::segment::NodeOrgans;
+        use planner::plant::{LABEL_LEAF, LABEL_PETIOLE, LABEL_STEM};
+        let dir = std::env::temp_dir().join(format!("eval-rows-nodes-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("clouds")).unwrap();
+        // (truth label, truth instance, predicted label, predicted instance) per point.
+        let pts: [(u8, u32, u8, u32); 8] = [
+            (LABEL_STEM, 1000, LABEL_STEM, 1),
+            (LABEL_STEM, 1000, LABEL_STEM, 1),
+            (LABEL_PETIOLE, 1001, LABEL_PETIOLE, 1),
+            (LABEL_LEAF, 1001, LABEL_LEAF, 1),
+            (LABEL_LEAF, 2005, LABEL_LEAF, 2),
+            (LABEL_LEAF, 1002, LABEL_LEAF, 3),
+            (LABEL_LEAF, 1002, LABEL_LEAF, 4),
+            (LABEL_LEAF, 1002, LABEL_LEAF, 4),
+        ];
+        let (mut t, mut o) = (Cloud::new(Channels::ALL), Cloud::new(Channels::ALL));
+        for (k, &(tl, ti, pl, pi)) in pts.iter().enumerate() {
+            let q = nalgebra::Point3::new(0.0, 0.0, k as f32 * 0.01);
+            t.push_full(q, [0; 3], tl, ti).unwrap();
+            o.push_full(q, [0; 3], pl, pi).unwrap();
+        }
+        planner::io::write_ply_file(dir.join("clouds/plant00_truth.ply"), &t).unwrap();
+        planner::io::write_ply_file(dir.join("clouds/plant00_organs.ply"), &o).unwrap();
+        let mut p = plant("a", 3, 3, 0.5);
+        p.clouds = vec![
+            "clouds/plant00_truth.ply".into(),
+            "clouds/plant00_organs.ply".into(),
+        ];
+        let node = |petioles: Vec<u32>, leaves: Vec<u32>| NodeOrgans {
+            height_m: 0.0,
+            petioles,
+            leaves,
+        };
+        p.node_organs = vec![
+            node(vec![1], vec![1]),
+            node(vec![], vec![2]),
+            node(vec![], vec![3, 4]),
+        ];
+        let mut r = row(1, vec![p]).1;
+        r.plants.push(plant("b", 2, 2, 0.5)); // no clouds: skipped
+        let report = dir.join("report.json").display().to_string();
+        let got = pool(&[(report, r)], 0.85, 0.02).unwrap();
+        let e = &got.json["node_errors"];
+        assert_eq!(e["plants"], 1, "{e}");
+        assert_eq!(e["skipped"], 1, "{e}");
+        assert_eq!(
+            (&e["predicted"], &e["foreign"], &e["merging"]),
+            (&3.into(), &1.into(), &0.into()),
+            "{e}"
+        );
+        assert_eq!(
+            (&e["split"], &e["missed_seen"], &e["unseen"]),
+            (&0.into(), &0.into(), &1.into()),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

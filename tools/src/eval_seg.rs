@@ -144,7 +144,7 @@ fn leaf_instance_agreement(
 /// points; a predicted node is `foreign` when all its clusters are other plants' (or no
 /// organ's), `merging` when it holds more than one own node; a true node is `split` over more
 /// than one predicted node, `missed` when in none.
-fn node_agreement(
+pub(crate) fn node_agreement(
     truth_label: &[u8],
     truth_inst: &[u32],
     pred_label: &[u8],

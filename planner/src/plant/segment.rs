@@ -312,7 +312,7 @@ pub struct Segmentation {
 
 /// The organ clusters one node of the `Organs` node rule groups (instances of
 /// [`Segmentation::petioles`] / [`Segmentation::leaves`]).
-#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NodeOrgans {
     pub height_m: f64,
     pub petioles: Vec<u32>,

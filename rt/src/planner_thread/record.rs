@@ -76,6 +76,8 @@ pub struct PlantRecord {
     pub neighbour_leaves: Option<usize>,
     pub leaves: Vec<Organ>,
     pub petioles: Vec<Organ>,
+    /// The organ clusters of each counted node (`Organs` node rule), height in `{P_i}`.
+    pub node_organs: Vec<planner::plant::segment::NodeOrgans>,
     pub eta_sp_stage1: Option<f64>,
     /// After Stage 2, against the plant's own top ([`planner::plant::StemSummary::eta_sp_own`];
     /// `eta_sp_final_all_points` when there is no own extent or no segmentation).
@@ -205,6 +207,7 @@ pub fn build(
         neighbour_leaves: None,
         leaves: Vec::new(),
         petioles: Vec::new(),
+        node_organs: Vec::new(),
         eta_sp_stage1: None,
         eta_sp_final: None,
         eta_sp_final_all_points: None,
@@ -251,6 +254,7 @@ pub fn build(
         rec.neighbour_leaves = Some(seg.neighbour_leaves.len());
         rec.leaves = seg.leaves.iter().map(|o| organ(o, w.t_b_p)).collect();
         rec.petioles = seg.petioles.iter().map(|o| organ(o, w.t_b_p)).collect();
+        rec.node_organs = seg.node_organs.clone();
         if ground_truth_labels {
             if let Some(gt) = w.global.labels() {
                 if !gt.is_empty() && gt.len() == seg.labels.len() {

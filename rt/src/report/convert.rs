@@ -57,6 +57,7 @@ impl PlantReport {
         let with_b = rec.t_b_p.is_some();
         r.leaves = rec.leaves.iter().map(|o| organ(o, with_b)).collect();
         r.petioles = rec.petioles.iter().map(|o| organ(o, with_b)).collect();
+        r.node_organs = rec.node_organs.clone();
         r.eta_sp_stage1 = rec.eta_sp_stage1;
         r.eta_sp_final = rec.eta_sp_final;
         r.eta_sp_final_all_points = rec.eta_sp_final_all_points;

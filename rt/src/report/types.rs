@@ -149,6 +149,11 @@ pub struct PlantReport {
     pub neighbour_leaves: Option<u32>,
     pub leaves: Vec<OrganReport>,
     pub petioles: Vec<OrganReport>,
+    /// One entry per counted node, bottom up: its height in `{P_i}` (`height_m`: the lowest
+    /// stem attachment of its clusters, else their lowest centroid) and its organ clusters as
+    /// 1-based positions in `petioles` / `leaves` (the instance ids of the `organs` cloud).
+    #[serde(default)]
+    pub node_organs: Vec<planner::plant::segment::NodeOrgans>,
     /// Stem/plant height ratio at the first occlusion check (after Stage 1).
     pub eta_sp_stage1: Option<f64>,
     /// Stem/plant height ratio after Stage 2, the plant height being its own top (the
@@ -201,6 +206,7 @@ impl PlantReport {
             neighbour_leaves: None,
             leaves: Vec::new(),
             petioles: Vec::new(),
+            node_organs: Vec::new(),
             eta_sp_stage1: None,
             eta_sp_final: None,
             eta_sp_final_all_points: None,

@@ -401,3 +401,44 @@ fn a_missed_stem_stretch_is_stem_not_a_node() {
         .all(|z| !(0.29..=0.37).contains(z)));
     assert!(with.stem_points > without.stem_points);
 }
+
+/// `node_blade_join_m`: one floating blade (no petiole, not reaching the stem) cut in two by a
+/// 15 mm hidden strip (wider than `tol_org` = 10 mm, so two leaf clusters) is one node with
+/// the join and two without; two whole blades side by side the same way, 15 mm apart, are
+/// two nodes with it too, because together they are wider than one blade
+/// (`node_blade_max_width_m`), and one node only when that limit is lifted.
+#[test]
+fn a_floating_blade_cut_by_a_hidden_strip_is_one_node() {
+    let cfg = SegmentConfig {
+        node_blade_join_m: 0.02,
+        ..SegmentConfig::default()
+    };
+    let mut off = cfg.clone();
+    off.node_blade_join_m = 0.0;
+    let mut pts = Vec::new();
+    let st = stem(&mut pts);
+    let (cx, z, r) = (0.12f32, 0.3f32, 0.04f32);
+    pts.extend(
+        disc_offsets(r)
+            .filter(|(u, _)| u.abs() >= 0.0075)
+            .map(|(u, v)| Point3::new(cx + u, v, z)),
+    );
+    let with = segment(pts.clone(), &st, &cfg);
+    let without = segment(pts, &st, &off);
+    assert_eq!(
+        (count(&with, LABEL_LEAF), count(&without, LABEL_LEAF)),
+        (2, 2),
+        "the strip splits the blade into two clusters either way"
+    );
+    assert_eq!((with.nodes(), without.nodes()), (1, 2));
+
+    let mut pts = Vec::new();
+    let st = stem(&mut pts);
+    disc(&mut pts, 0.10, 0.0, z, 0.05);
+    disc(&mut pts, 0.215, 0.0, z, 0.05);
+    let two = segment(pts.clone(), &st, &cfg);
+    assert_eq!((count(&two, LABEL_LEAF), two.nodes()), (2, 2));
+    let mut wide = cfg.clone();
+    wide.node_blade_max_width_m = 1.0;
+    assert_eq!(segment(pts, &st, &wide).nodes(), 1);
+}

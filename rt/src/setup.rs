@@ -254,6 +254,9 @@ pub fn planner_settings(
         a.segment.node_join_m = g.node_join_m;
         a.segment.node_merge_azimuth_deg = g.node_merge_azimuth_deg;
         a.segment.node_pair_m = g.node_pair_m;
+        a.segment.node_blade_join_m = g.node_blade_join_m;
+        a.segment.node_blade_max_width_m = g.node_blade_max_width_m;
+        a.segment.node_blade_max_rise_m = g.node_blade_max_rise_m;
         a.segment.leaf_split_tol_m = g.leaf_split_tol_m;
         a.segment.leaf_split_min_points = g.leaf_split_min_points as usize;
         a.segment.leaf_split_min_fraction = g.leaf_split_min_fraction;

@@ -151,6 +151,16 @@ pub struct SegmentConfig {
     /// blades touching (leaves of neighbouring nodes overlap within `tol_org`), and each such
     /// part becomes a leaf cluster of its own; smaller parts go with the largest. 0 = off.
     pub leaf_split_tol_m: f64,
+    /// `Organs` rule, not in the thesis: two leaf clusters that are each a node of their own
+    /// with neither petiole nor stem attachment, whose points come within this distance and
+    /// that leave the stem the same way ([`Self::node_merge_azimuth_deg`]), are one blade split
+    /// by a fold or a hidden strip: one node. 0 = off.
+    pub node_blade_join_m: f64,
+    /// ... and the joined pieces fit in one blade: the diagonal of their x/y bounding box at
+    /// most this (0.19 m; simulated blades are 8-18 cm wide).
+    pub node_blade_max_width_m: f64,
+    /// ... and their z extent at most this (0.07 m).
+    pub node_blade_max_rise_m: f64,
     /// Points (full-resolution weight) of a part for [`Self::leaf_split_tol_m`] to split.
     pub leaf_split_min_points: usize,
     /// ... and at least this fraction of the largest part (a lobe hanging on a thin neck of
@@ -234,6 +244,9 @@ impl Default for SegmentConfig {
             node_join_m: 0.02,
             node_merge_azimuth_deg: 45.0,
             node_pair_m: 0.05,
+            node_blade_join_m: 0.0,
+            node_blade_max_width_m: 0.19,
+            node_blade_max_rise_m: 0.07,
             leaf_split_tol_m: 0.005,
             leaf_split_min_points: 300,
             leaf_split_min_fraction: 0.2,
@@ -260,6 +273,9 @@ impl SegmentConfig {
             stem_piece_max_cross_m: self.stem_piece_max_cross_m * k,
             node_join_m: self.node_join_m * k,
             node_pair_m: self.node_pair_m * k,
+            node_blade_join_m: self.node_blade_join_m * k,
+            node_blade_max_width_m: self.node_blade_max_width_m * k,
+            node_blade_max_rise_m: self.node_blade_max_rise_m * k,
             leaf_split_tol_m: self.leaf_split_tol_m * k,
             fruit: self.fruit.scaled(k),
             ..self.clone()
@@ -970,6 +986,18 @@ fn organ_nodes(
     if cfg.node_pair_m > 0.0 {
         pair_petioles_with_leaves(pts, axis, &all, petioles.len(), &mut parent, find, cfg);
     }
+    if cfg.node_blade_join_m > 0.0 {
+        join_floating_blades(
+            pts,
+            axis,
+            &all,
+            petioles.len(),
+            &att,
+            &mut parent,
+            find,
+            cfg,
+        );
+    }
     let mut h: std::collections::BTreeMap<usize, NodeOrgans> = Default::default();
     for (k, c) in all.iter().enumerate() {
         let r = find(&mut parent, k);
@@ -991,6 +1019,106 @@ fn organ_nodes(
     let mut v: Vec<NodeOrgans> = h.into_values().collect();
     v.sort_by(|a, b| a.height_m.total_cmp(&b.height_m));
     v
+}
+
+/// [`SegmentConfig::node_blade_join_m`]: single floating leaves (a group of one leaf cluster:
+/// no petiole, no stem attachment, joined to nothing by the rules before) are one blade split
+/// by a fold or a hidden strip when their points come within `node_blade_join_m`, they leave
+/// the stem the same way (centroid directions from the axis within `node_merge_azimuth_deg`)
+/// and the joined pieces still fit in one blade: horizontal extent (diagonal of the x/y
+/// bounding box) at most `node_blade_max_width_m`, vertical at most `node_blade_max_rise_m`.
+#[allow(clippy::too_many_arguments)]
+fn join_floating_blades(
+    pts: &[nalgebra::Point3<f32>],
+    axis: &StemAxis,
+    all: &[&OrganCluster],
+    n_petioles: usize,
+    att: &[(f64, usize)],
+    parent: &mut [usize],
+    find: fn(&mut [usize], usize) -> usize,
+    cfg: &SegmentConfig,
+) {
+    let m = all.len();
+    let mut size = vec![0usize; m];
+    for k in 0..m {
+        size[find(parent, k)] += 1;
+    }
+    let attached: std::collections::BTreeSet<usize> = att.iter().map(|a| a.1).collect();
+    let floating: Vec<usize> = (n_petioles..m)
+        .filter(|&k| size[find(parent, k)] == 1 && !attached.contains(&k))
+        .collect();
+    if floating.len() < 2 {
+        return;
+    }
+    let dir = |c: &OrganCluster| {
+        let [cx, cy, cz] = c.centroid_m;
+        let (dx, dy) = axis.offset(cx, cy, cz);
+        let r = dx.hypot(dy);
+        (r > cfg.r_pet_l_m).then(|| (dx / r, dy / r))
+    };
+    // Bounding box per group root (floating groups only), grown as they join.
+    let mut bbox: std::collections::BTreeMap<usize, ([f32; 3], [f32; 3])> = floating
+        .iter()
+        .map(|&k| {
+            let mut b = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+            for &i in &all[k].indices {
+                let p = pts[i];
+                for (d, v) in [p.x, p.y, p.z].into_iter().enumerate() {
+                    b.0[d] = b.0[d].min(v);
+                    b.1[d] = b.1[d].max(v);
+                }
+            }
+            (find(parent, k), b)
+        })
+        .collect();
+    let fits = |a: &([f32; 3], [f32; 3]), b: &([f32; 3], [f32; 3])| {
+        let lo: [f32; 3] = std::array::from_fn(|d| a.0[d].min(b.0[d]));
+        let hi: [f32; 3] = std::array::from_fn(|d| a.1[d].max(b.1[d]));
+        let w = ((hi[0] - lo[0]) as f64).hypot((hi[1] - lo[1]) as f64);
+        w <= cfg.node_blade_max_width_m && ((hi[2] - lo[2]) as f64) <= cfg.node_blade_max_rise_m
+    };
+    let cos_max = cfg.node_merge_azimuth_deg.to_radians().cos();
+    let gap = cfg.node_blade_join_m as f32;
+    let trees: Vec<KdIndex> = floating
+        .iter()
+        .map(|&k| {
+            let p: Vec<_> = all[k].indices.iter().map(|&i| pts[i]).collect();
+            KdIndex::build(&p)
+        })
+        .collect();
+    for a in 0..floating.len() {
+        for b in a + 1..floating.len() {
+            let (ka, kb) = (floating[a], floating[b]);
+            let (ra, rb) = (find(parent, ka), find(parent, kb));
+            if ra == rb {
+                continue;
+            }
+            let same_way = match (dir(all[ka]), dir(all[kb])) {
+                (Some(u), Some(v)) => u.0 * v.0 + u.1 * v.1 >= cos_max,
+                _ => false,
+            };
+            let (Some(ba), Some(bb)) = (bbox.get(&ra).copied(), bbox.get(&rb).copied()) else {
+                continue;
+            };
+            if !same_way || !fits(&ba, &bb) {
+                continue;
+            }
+            let near = all[ka].indices.iter().any(|&i| {
+                trees[b]
+                    .nearest_bulk(&pts[i])
+                    .is_some_and(|(_, d)| d <= gap)
+            });
+            if near {
+                parent[ra] = rb;
+                let joined = (
+                    std::array::from_fn(|d| ba.0[d].min(bb.0[d])),
+                    std::array::from_fn(|d| ba.1[d].max(bb.1[d])),
+                );
+                bbox.remove(&ra);
+                bbox.insert(rb, joined);
+            }
+        }
+    }
 }
 
 /// `node_pair_m` of the `Organs` rule: every node that has petioles but no leaf is paired with

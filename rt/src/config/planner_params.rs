@@ -304,6 +304,16 @@ pub struct SegmentationConfig {
     /// petiole's distal end, out along it, are one node (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::node_pair_m`). 0 = off.
     pub node_pair_m: f64,
+    /// Organs rule: two floating leaf nodes (no petiole, no stem attachment) whose points come
+    /// within this and that leave the stem the same way are one blade (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::node_blade_join_m`). 0 = off. Measured on the
+    /// simulated rows (issue 6, `phenotool eval-rows`): at 0.02 m true nodes split 44 -> 34
+    /// (seeds 1-10) and 51 -> 34 (held-out seeds 11-20) for 0 and 1 more merging nodes.
+    pub node_blade_join_m: f64,
+    /// ... when the joined pieces fit in one blade: x/y bounding-box diagonal at most this.
+    pub node_blade_max_width_m: f64,
+    /// ... and z extent at most this.
+    pub node_blade_max_rise_m: f64,
     /// A leaf cluster that falls apart at this finer tolerance into parts of at least
     /// `leaf_split_min_points` is that many blades (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::leaf_split_tol_m`). 0 = off.
@@ -348,6 +358,9 @@ impl Default for SegmentationConfig {
             node_join_m: 0.02,
             node_merge_azimuth_deg: 45.0,
             node_pair_m: 0.05,
+            node_blade_join_m: 0.02,
+            node_blade_max_width_m: 0.19,
+            node_blade_max_rise_m: 0.07,
             leaf_split_tol_m: 0.005,
             leaf_split_min_points: 300,
             leaf_split_min_fraction: 0.2,
@@ -491,6 +504,9 @@ impl PlannerConfig {
             v.range_f("node_join_m", s.node_join_m, 0.0, 0.5);
             v.range_f("node_merge_azimuth_deg", s.node_merge_azimuth_deg, 0.0, 180.0);
             v.range_f("node_pair_m", s.node_pair_m, 0.0, 0.5);
+            v.range_f("node_blade_join_m", s.node_blade_join_m, 0.0, 0.5);
+            v.positive_f("node_blade_max_width_m", s.node_blade_max_width_m, 2.0);
+            v.positive_f("node_blade_max_rise_m", s.node_blade_max_rise_m, 2.0);
             v.range_f("leaf_split_tol_m", s.leaf_split_tol_m, 0.0, 0.5);
             v.range_f("leaf_split_min_fraction", s.leaf_split_min_fraction, 0.0, 1.0);
             if s.leaf_split_tol_m > 0.0 && s.leaf_split_tol_m >= s.tol_org_m {

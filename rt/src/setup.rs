@@ -244,6 +244,7 @@ pub fn planner_settings(
         a.segment.fruit = g.fruit;
         a.segment.neighbour_stems_xy_m = g.neighbour_stems_xy_m.clone();
         a.segment.neighbour_opposed_droop = g.neighbour_opposed_droop;
+        a.segment.neighbour_steeper_droop = g.neighbour_steeper_droop;
         a.segment.axis_stem_m = g.axis_stem_m;
         a.segment.axis_stem_max_cross_m = g.axis_stem_max_cross_m;
         a.segment.axis_stem_min_vertical = g.axis_stem_min_vertical;

@@ -56,6 +56,17 @@ impl OwnershipCues {
     pub fn opposed_droop(&self, clear_m: f64) -> bool {
         self.d_own_m > clear_m && self.slope_own > 0.0 && self.slope_neighbour < 0.0
     }
+
+    /// Steeper droop: the blade falls away from the neighbour's stem more steeply than away
+    /// from the target's axis, by more than `margin` in radial slope (`dz/dr`), and no member
+    /// lies within `clear_m` of our axis. Cue 2 without the near-edge cue, made strict by the
+    /// margin: a blade hanging over the gap from behind slopes down towards us (measured on the
+    /// simulated rows, groups of seeds 1-10 past our stem towards the neighbour: at 0.2 it held
+    /// for 23 of 60 neighbour nodes left by the other rules and 5 of 245 own; held-out seeds
+    /// 11-20: 21 of 60 and 1 of 277). A blade in front of the target slopes alike from both.
+    pub fn steeper_droop(&self, margin: f64, clear_m: f64) -> bool {
+        self.d_own_m > clear_m && self.slope_neighbour < self.slope_own - margin
+    }
 }
 
 /// [`OwnershipCues`] of the leaf cluster `members` (indices into `pts`, `{P_i}`) against the
@@ -182,6 +193,16 @@ mod tests {
         assert!(!judge(&blade(0.0, 0.125, 0.5, 0.04, (0.0, 1.0), 0.4)));
     }
 
+    /// Own leaves (centroid x, y; droop direction) drooping away from our stem at (0, 0), in
+    /// front of it and behind it towards the neighbour at (0, 0.2).
+    const OWN_LEAVES: [(f64, f64, (f64, f64)); 5] = [
+        (0.0, 0.06, (0.0, 1.0)),
+        (0.0, 0.125, (0.0, 1.0)),
+        (0.1, -0.05, (0.894, -0.447)),
+        (-0.08, 0.0, (-1.0, 0.0)),
+        (0.0, -0.08, (0.0, -1.0)),
+    ];
+
     fn cues(pts: &[Point3<f32>]) -> Option<OwnershipCues> {
         let m: Vec<usize> = (0..pts.len()).collect();
         ownership_cues(pts, &m, |_| (0.0, 0.0), [0.0, 0.2])
@@ -203,13 +224,7 @@ mod tests {
         // ... but not once it touches our stem's shell.
         assert!(!c.opposed_droop(0.035));
         // Our own leaves droop away from our stem wherever they point: never taken.
-        for (cx, cy, u) in [
-            (0.0, 0.06, (0.0, 1.0)),
-            (0.0, 0.125, (0.0, 1.0)),
-            (0.1, -0.05, (0.894, -0.447)),
-            (-0.08, 0.0, (-1.0, 0.0)),
-            (0.0, -0.08, (0.0, -1.0)),
-        ] {
+        for (cx, cy, u) in OWN_LEAVES {
             let c = cues(&blade(cx, cy, 0.5, 0.03, u, 0.4)).unwrap();
             assert!(!c.opposed_droop(0.015), "({cx}, {cy}) {u:?}: {c:?}");
         }
@@ -227,5 +242,23 @@ mod tests {
         assert!(!judge(&line));
         let nan = vec![Point3::new(f32::NAN, 0.15, 0.5); 10];
         assert!(!judge(&nan));
+    }
+
+    #[test]
+    fn steeper_droop_takes_a_blade_sloping_down_towards_us_more_than_away_from_us() {
+        // Beside our stem towards the neighbour (centroid (0.06, 0.07)), sloping down towards
+        // -y: from the neighbour's stem it falls away steeply, from ours it barely slopes
+        // (it rises a little, so opposed droop would take it too).
+        let c = cues(&blade(0.06, 0.07, 0.5, 0.03, (0.0, -1.0), 0.4)).unwrap();
+        assert!(c.slope_neighbour < c.slope_own - 0.2, "{c:?}");
+        assert!(c.steeper_droop(0.2, 0.015));
+        // A steeper margin than the difference, or a member inside our stem's shell: kept.
+        assert!(!c.steeper_droop(1.0, 0.015));
+        assert!(!c.steeper_droop(0.2, 0.07));
+        // Own leaves drooping away from our stem, in front or behind: never taken.
+        for (cx, cy, u) in OWN_LEAVES {
+            let c = cues(&blade(cx, cy, 0.5, 0.03, u, 0.4)).unwrap();
+            assert!(!c.steeper_droop(0.2, 0.015), "({cx}, {cy}) {u:?}: {c:?}");
+        }
     }
 }

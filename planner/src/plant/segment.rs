@@ -94,6 +94,12 @@ pub struct SegmentConfig {
     /// ([`Self::node_merge_azimuth_deg`]) and the pairing ([`Self::node_pair_m`]) it is part of
     /// the best set measured (issue 6 note; `config/default.toml`).
     pub neighbour_opposed_droop: bool,
+    /// With `neighbour_stems_xy_m`, not in the thesis: also give a neighbour the leaf clusters
+    /// (touching no petiole, clear of our stem's `r_pet_l` shell, attached or not) that droop
+    /// away from its stem more steeply, by more than this radial slope, than away from ours
+    /// ([`super::ownership::OwnershipCues::steeper_droop`]). A blade droops away from its own
+    /// stem; one in front of ours slopes alike from both stems. 0 = off.
+    pub neighbour_steeper_droop: f64,
     /// Not in the thesis: stem stretches SEA left out (hidden in one view, found too short, or
     /// below its lowest start point) are recovered from the stem axis fitted to the SEA stem
     /// ([`NodeRule`] docs: per-height medians, from the root, held vertical above the top):
@@ -234,6 +240,7 @@ impl Default for SegmentConfig {
             fruit: FruitConfig::default(),
             neighbour_stems_xy_m: Vec::new(),
             neighbour_opposed_droop: false,
+            neighbour_steeper_droop: 0.0,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
@@ -651,6 +658,8 @@ fn neighbours_leaves(
                 ownership_cues(pts, &c.indices, |z| axis.at(z), nb).is_some_and(|q| {
                     (cfg.neighbour_opposed_droop && q.opposed_droop(cfg.r_pet_l_m))
                         || (!attached && q.near_edge_and_droop())
+                        || (cfg.neighbour_steeper_droop > 0.0
+                            && q.steeper_droop(cfg.neighbour_steeper_droop, cfg.r_pet_l_m))
                 })
             })
         })

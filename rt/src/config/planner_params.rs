@@ -274,6 +274,16 @@ pub struct SegmentationConfig {
     /// (`planner::plant::ownership::OwnershipCues::opposed_droop`); see
     /// `planner::plant::segment::SegmentConfig::neighbour_opposed_droop` for the measurements.
     pub neighbour_opposed_droop: bool,
+    /// With `neighbour_stems_xy_m`: a leaf cluster touching no petiole that droops away from a
+    /// neighbour's stem more steeply than away from ours, by more than this radial slope, is
+    /// that neighbour's (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::neighbour_steeper_droop`). 0 = off (default).
+    /// Measured (`phenotool eval-rows`, seeds 1-10 / held-out 11-20) at 0.2: counted nodes
+    /// that are the neighbour's 50 -> 37 / 58 -> 41, true nodes seen but missed 49 -> 52 /
+    /// 58 -> 60, yet nodes exact 33 -> 34 / 36 -> 32: with fewer false nodes the count shows
+    /// its under-count (blades of two nodes in one cluster) that they had offset. Off until
+    /// that is fixed.
+    pub neighbour_steeper_droop: f64,
     /// Stem stretches SEA left out: points within this horizontal distance of the stem axis
     /// whose neighbourhood is an upright tube are stem (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::axis_stem_m`). 0 = off.
@@ -348,6 +358,7 @@ impl Default for SegmentationConfig {
             },
             neighbour_stems_xy_m: vec![[0.0, 0.20]],
             neighbour_opposed_droop: true,
+            neighbour_steeper_droop: 0.0,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
@@ -505,6 +516,7 @@ impl PlannerConfig {
             v.range_f("node_merge_azimuth_deg", s.node_merge_azimuth_deg, 0.0, 180.0);
             v.range_f("node_pair_m", s.node_pair_m, 0.0, 0.5);
             v.range_f("node_blade_join_m", s.node_blade_join_m, 0.0, 0.5);
+            v.range_f("neighbour_steeper_droop", s.neighbour_steeper_droop, 0.0, 10.0);
             v.positive_f("node_blade_max_width_m", s.node_blade_max_width_m, 2.0);
             v.positive_f("node_blade_max_rise_m", s.node_blade_max_rise_m, 2.0);
             v.range_f("leaf_split_tol_m", s.leaf_split_tol_m, 0.0, 0.5);

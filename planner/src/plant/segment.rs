@@ -1030,6 +1030,46 @@ fn organ_nodes(
     v
 }
 
+/// Axis-aligned bounding box of organ pieces, for "do they fit in one blade"
+/// ([`SegmentConfig::node_blade_max_width_m`], [`SegmentConfig::node_blade_max_rise_m`]).
+#[derive(Clone, Copy, Debug)]
+struct BladeBox {
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl BladeBox {
+    fn of(pts: &[nalgebra::Point3<f32>], members: &[usize]) -> BladeBox {
+        let mut b = BladeBox {
+            lo: [f32::INFINITY; 3],
+            hi: [f32::NEG_INFINITY; 3],
+        };
+        for &i in members {
+            let p = pts[i];
+            for (d, v) in [p.x, p.y, p.z].into_iter().enumerate() {
+                b.lo[d] = b.lo[d].min(v);
+                b.hi[d] = b.hi[d].max(v);
+            }
+        }
+        b
+    }
+
+    fn union(&self, o: &BladeBox) -> BladeBox {
+        BladeBox {
+            lo: std::array::from_fn(|d| self.lo[d].min(o.lo[d])),
+            hi: std::array::from_fn(|d| self.hi[d].max(o.hi[d])),
+        }
+    }
+
+    /// x/y diagonal at most `node_blade_max_width_m` and z extent at most
+    /// `node_blade_max_rise_m`.
+    fn fits_one_blade(&self, cfg: &SegmentConfig) -> bool {
+        let w = ((self.hi[0] - self.lo[0]) as f64).hypot((self.hi[1] - self.lo[1]) as f64);
+        w <= cfg.node_blade_max_width_m
+            && ((self.hi[2] - self.lo[2]) as f64) <= cfg.node_blade_max_rise_m
+    }
+}
+
 /// [`SegmentConfig::node_blade_join_m`]: single floating leaves (a group of one leaf cluster:
 /// no petiole, no stem attachment, joined to nothing by the rules before) are one blade split
 /// by a fold or a hidden strip when their points come within `node_blade_join_m`, they leave
@@ -1066,26 +1106,10 @@ fn join_floating_blades(
         (r > cfg.r_pet_l_m).then(|| (dx / r, dy / r))
     };
     // Bounding box per group root (floating groups only), grown as they join.
-    let mut bbox: std::collections::BTreeMap<usize, ([f32; 3], [f32; 3])> = floating
+    let mut bbox: std::collections::BTreeMap<usize, BladeBox> = floating
         .iter()
-        .map(|&k| {
-            let mut b = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-            for &i in &all[k].indices {
-                let p = pts[i];
-                for (d, v) in [p.x, p.y, p.z].into_iter().enumerate() {
-                    b.0[d] = b.0[d].min(v);
-                    b.1[d] = b.1[d].max(v);
-                }
-            }
-            (find(parent, k), b)
-        })
+        .map(|&k| (find(parent, k), BladeBox::of(pts, &all[k].indices)))
         .collect();
-    let fits = |a: &([f32; 3], [f32; 3]), b: &([f32; 3], [f32; 3])| {
-        let lo: [f32; 3] = std::array::from_fn(|d| a.0[d].min(b.0[d]));
-        let hi: [f32; 3] = std::array::from_fn(|d| a.1[d].max(b.1[d]));
-        let w = ((hi[0] - lo[0]) as f64).hypot((hi[1] - lo[1]) as f64);
-        w <= cfg.node_blade_max_width_m && ((hi[2] - lo[2]) as f64) <= cfg.node_blade_max_rise_m
-    };
     let cos_max = cfg.node_merge_azimuth_deg.to_radians().cos();
     let gap = cfg.node_blade_join_m as f32;
     let trees: Vec<KdIndex> = floating
@@ -1109,7 +1133,8 @@ fn join_floating_blades(
             let (Some(ba), Some(bb)) = (bbox.get(&ra).copied(), bbox.get(&rb).copied()) else {
                 continue;
             };
-            if !same_way || !fits(&ba, &bb) {
+            let joined = ba.union(&bb);
+            if !same_way || !joined.fits_one_blade(cfg) {
                 continue;
             }
             let near = all[ka].indices.iter().any(|&i| {
@@ -1119,10 +1144,6 @@ fn join_floating_blades(
             });
             if near {
                 parent[ra] = rb;
-                let joined = (
-                    std::array::from_fn(|d| ba.0[d].min(bb.0[d])),
-                    std::array::from_fn(|d| ba.1[d].max(bb.1[d])),
-                );
                 bbox.remove(&ra);
                 bbox.insert(rb, joined);
             }

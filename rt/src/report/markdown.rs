@@ -169,6 +169,14 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
                 hs.join(", ")
             );
         }
+        if !p.node_organs.is_empty() {
+            let zs: Vec<String> = p
+                .node_organs
+                .iter()
+                .map(|n| format!("{:.3}", n.height_m))
+                .collect();
+            let _ = writeln!(s, "- node heights in {{P}} (m): {}", zs.join(", "));
+        }
         if let Some(n) = p.neighbour_leaves.filter(|&n| n > 0) {
             let _ = writeln!(
                 s,

@@ -13,6 +13,14 @@ fn plant(i: u32, truth: bool) -> PlantReport {
     p.eta_sp_final = Some(0.9);
     p.stem_score_before = Some(47.0);
     p.stem_score_after = Some(53.0);
+    p.node_organs = [0.061, 0.1234]
+        .into_iter()
+        .map(|z| planner::plant::segment::NodeOrgans {
+            height_m: z,
+            petioles: vec![1],
+            leaves: vec![1],
+        })
+        .collect();
     p.stage1 = (0..6)
         .map(|k| HeadOnSample {
             view: k,
@@ -138,6 +146,10 @@ fn report_files_and_figures_are_written() {
     let md = std::fs::read_to_string(&files.markdown).unwrap();
     assert!(md.contains("| plant 0 | done | 0.615 (0.620)"), "{md}");
     assert!(md.contains("stem_hist_plant_0.png"));
+    assert!(
+        md.contains("- node heights in {P} (m): 0.061, 0.123"),
+        "{md}"
+    );
     assert!(md.contains("| 0/1/1 |"), "views s1/s2/top: {md}");
     assert!(
         md.contains("- overhead view: camera (0.00, -0.10, 0.82) m (900 pts)"),

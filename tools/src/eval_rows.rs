@@ -151,6 +151,8 @@ struct NodeErrors {
     missed_seen: u64,
     /// True nodes with no point in the cloud.
     unseen: u64,
+    /// Plants with none of the errors above: counted right node by node.
+    clean: usize,
 }
 
 impl NodeErrors {
@@ -192,13 +194,17 @@ impl NodeErrors {
         self.split += n("split");
         let missed = v["missed"].as_array().map_or(0, |m| m.len() as u64);
         self.missed_seen += missed;
-        self.unseen += true_nodes.saturating_sub(n("true_nodes_seen"));
+        let unseen = true_nodes.saturating_sub(n("true_nodes_seen"));
+        self.unseen += unseen;
+        let errors = n("foreign") + n("merging") + n("split") + missed + unseen;
+        self.clean += usize::from(errors == 0);
     }
 
     fn line(&self) -> String {
         format!(
-            "node errors over {} plants: {} of {} counted nodes foreign, {} merging; true nodes {} split, {} seen but missed, {} unseen{}",
+            "node errors over {} plants ({} without any): {} of {} counted nodes foreign, {} merging; true nodes {} split, {} seen but missed, {} unseen{}",
             self.plants,
+            self.clean,
             self.foreign,
             self.predicted,
             self.merging,
@@ -217,7 +223,7 @@ impl NodeErrors {
         json!({
             "plants": self.plants, "skipped": self.skipped, "predicted": self.predicted,
             "foreign": self.foreign, "merging": self.merging, "split": self.split,
-            "missed_seen": self.missed_seen, "unseen": self.unseen,
+            "missed_seen": self.missed_seen, "unseen": self.unseen, "clean": self.clean,
         })
     }
 }
@@ -338,6 +344,7 @@ mod tests {
         let got = pool(&[(report, r)], 0.85, 0.02).unwrap();
         let e = &got.json["node_errors"];
         assert_eq!(e["plants"], 1, "{e}");
+        assert_eq!(e["clean"], 0, "exact, but one foreign and one unseen: {e}");
         assert_eq!(e["skipped"], 1, "{e}");
         assert_eq!(
             (&e["predicted"], &e["foreign"], &e["merging"]),

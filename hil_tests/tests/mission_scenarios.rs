@@ -102,6 +102,29 @@ fn s1_whole_row_over_loopback_matches_the_in_process_simulation() {
         counters.iter().any(|c| c.driver == "tm5") && counters.iter().any(|c| c.driver == "ugv"),
         "driver counters of both real drivers are logged"
     );
+    // A real-clock run lists its late wakes (rt thread and canary) for the audit's stall
+    // attribution: every deadline miss the histogram counts is in the list's total.
+    let late = recs
+        .iter()
+        .find_map(|r| match r {
+            Record::LateWakes(w) => Some(&**w),
+            _ => None,
+        })
+        .expect("a LateWakes record on the real clock");
+    let hist = recs
+        .iter()
+        .find_map(|r| match r {
+            Record::TickHistograms(h) => Some(&**h),
+            _ => None,
+        })
+        .expect("tick histograms");
+    // executor.deadline_miss_us is the default 1000; the canary lists down to a fifth of it.
+    assert_eq!(late.rt.threshold, std::time::Duration::from_millis(1));
+    let canary = late.canary.as_ref().expect("the sleep canary ran");
+    assert_eq!(canary.threshold, std::time::Duration::from_micros(200));
+    assert!(late.rt.total >= hist.lateness.count_at_least_ns(1_000_000));
+    assert!(late.rt.kept.len() as u64 <= late.rt.total);
+    assert!(late.rt.kept.iter().all(|(_, l)| *l >= late.rt.threshold));
     let tm_last = counters.iter().rev().find(|c| c.driver == "tm5").unwrap();
     let scripts_ok = tm_last
         .counters

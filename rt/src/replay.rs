@@ -81,7 +81,10 @@ pub fn read_logged_run(path: &Path) -> Result<LoggedRun, ReplayError> {
                 out.faults = s.faults.into_iter().collect();
                 out.ended = Some(s.ended);
             }
-            Record::Text(_) | Record::DriverCounters(_) | Record::CanaryWork(_) => {}
+            Record::Text(_)
+            | Record::DriverCounters(_)
+            | Record::CanaryWork(_)
+            | Record::LateWakes(_) => {}
         }
     }
     out.plants.sort_by_key(|p| p.index);

@@ -7,8 +7,9 @@ use crate::console::console_line;
 use crate::exec::os::{self, RtRequest, RtSetupReport};
 use crate::exec::{Executor, Histogram, SkipPolicy, TickStats};
 use crate::flightlog::{
-    CanaryWork, DriverCounters, FlightLogOptions, FlightLogger, HistogramRecord, LogError,
-    LogStats, Record, RunInfo, RunSummary, TelemetryObserver, TickHistograms,
+    CanaryWork, DriverCounters, FlightLogOptions, FlightLogger, HistogramRecord, LateWakeList,
+    LateWakesRecord, LogError, LogStats, Record, RunInfo, RunSummary, TelemetryObserver,
+    TickHistograms,
 };
 use crate::loopback_rig::{loopback_rig, LoopbackFaults};
 use crate::mission::{Mission, MissionCounters};
@@ -281,6 +282,10 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         u64::from(cfg.executor.bare_sleep_baseline_ticks)
     };
     let policy = skip_policy(&cfg);
+    // Wake-ups this late are kept with their times for the audit: the rt thread's deadline
+    // misses, and the canary's wakes down to a fifth of that (`tools::stall_attribution`).
+    let late_wake = Duration::from_micros(u64::from(cfg.executor.deadline_miss_us));
+    let canary_late_wake = late_wake / 5;
     let hook = req.rt_hook;
     let (mut arm, mut ugv, mut det) = (rig.arm, rig.ugv, rig.detector);
     let links_rt = links.clone();
@@ -304,7 +309,8 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                 crate::exec::bare_sleep_lateness(&*clock, f64::from(rate), baseline_ticks)
             });
             let t_start = clock.now();
-            let mut ex = Executor::new(&*clock, f64::from(rate), policy);
+            let mut ex = Executor::new(&*clock, f64::from(rate), policy)
+                .with_late_wakes(late_wake, crate::exec::late_wakes::LATE_WAKES_CAP);
             let mut body = RtLoop {
                 mission: Mission::new(params, env, wd, virtual_clock),
                 arm: &mut *arm,
@@ -370,7 +376,13 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                         fifo_priority: rt_req.fifo_priority.map(|p| (p - 1).max(1)),
                         ..rt_req
                     });
-                    crate::exec::run_sleep_canary(&*clock, f64::from(rate), policy, &stop)
+                    crate::exec::run_sleep_canary(
+                        &*clock,
+                        f64::from(rate),
+                        policy,
+                        canary_late_wake,
+                        &stop,
+                    )
                 })
         })
         .transpose()?;
@@ -468,6 +480,17 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                 work: HistogramRecord::from_exec(&c.work),
                 work_cpu: HistogramRecord::from_exec(&c.work_cpu),
                 steal_ms,
+            })),
+        );
+    }
+    if !virtual_clock {
+        log.log_at(
+            t_close,
+            Record::LateWakes(Box::new(LateWakesRecord {
+                rt: LateWakeList::from_exec(&stats.late_wakes),
+                canary: canary
+                    .as_ref()
+                    .map(|c| LateWakeList::from_exec(&c.late_wakes)),
             })),
         );
     }

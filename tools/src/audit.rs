@@ -4,7 +4,9 @@
 //! overruns, per-job planner durations against their budgets, per-phase mission durations and
 //! fault counts. Exits non-zero when a configured budget is violated, so CI can gate on it:
 //! * tick work p99.9 > `executor.tick_work_budget_us`;
-//! * more than `--allow-misses` ticks woke later than `executor.deadline_miss_us`;
+//! * more than `--allow-misses` ticks woke later than `executor.deadline_miss_us` (with
+//!   `--excuse-host-stalls`, not counting those the sleep canary was held in too:
+//!   [`crate::stall_attribution`]);
 //! * a planner job's wall time > `--job-tolerance` x its `budgets.<job>.ms` (jobs are anytime and
 //!   stop at their budget; the tolerance absorbs the last quantum) or its quanta > the quanta budget
 //!   x the tolerance;
@@ -12,6 +14,7 @@
 //!
 //! The budgets come from `--config F` or else from the log's own `EffectiveConfig` record.
 
+use crate::stall_attribution::StallAttribution;
 use anyhow::Context;
 use rt::config::Config;
 use rt::flightlog::{FlightLogReader, HistogramRecord, LogError, Record, TickHistograms};
@@ -46,6 +49,28 @@ pub struct Args {
     pub timing: TimingGate,
     #[arg(long, default_value_t = 2.0)]
     pub lateness_ratio: f64,
+    /// Deadline misses the sleep canary was held in too (released together: the machine, not
+    /// the tick; see the audit's "late wakes" line) do not count against `--allow-misses`.
+    /// For virtual machines and shared CI hosts; the robot's own computer should pass without.
+    #[arg(long)]
+    pub excuse_host_stalls: bool,
+}
+
+/// With `--excuse-host-stalls`: the deadline-miss violation counts only the rt thread's own
+/// late wakes ([`crate::stall_attribution`]). Logs without late-wake times are left as they are.
+pub fn excuse_host_stalls(a: &mut AuditReport, allow_misses: u64, deadline_miss_us: u32) {
+    let Some(s) = a.ticks.as_ref().and_then(|t| t.stalls.as_ref()) else {
+        return;
+    };
+    let own = s.own;
+    let host = s.host_stalls;
+    a.violations.retain(|v| !v.contains("ticks woke >="));
+    if own > allow_misses {
+        a.violations.push(format!(
+            "{own} ticks woke >= executor.deadline_miss_us {deadline_miss_us} us late, not counting \
+             {host} host stalls (allowed {allow_misses})"
+        ));
+    }
 }
 
 /// See [`Args::timing`].
@@ -139,6 +164,8 @@ pub struct TickAudit {
     pub canary_quantum_steps: Option<u32>,
     /// Hypervisor steal time of the whole machine during the mission (ms), when logged.
     pub steal_ms: Option<f64>,
+    /// Late wakes attributed to the machine or the tick, when the log lists their times.
+    pub stalls: Option<StallAttribution>,
 }
 
 impl TickAudit {
@@ -217,6 +244,7 @@ pub fn audit(
     }
     let mut hists: Option<&TickHistograms> = None;
     let mut canary_work: Option<&rt::flightlog::CanaryWork> = None;
+    let mut late_wakes: Option<&rt::flightlog::LateWakesRecord> = None;
     let mut last_ticks: Option<Telemetry> = None;
     let mut jobs: BTreeMap<String, (JobAudit, Vec<f64>)> = BTreeMap::new();
     let mut phase_total = [0f64; N_GROUPS];
@@ -236,6 +264,7 @@ pub fn audit(
             Record::RunInfo(i) => a.clock = i.clock.clone(),
             Record::TickHistograms(h) => hists = Some(&**h),
             Record::CanaryWork(c) => canary_work = Some(&**c),
+            Record::LateWakes(w) => late_wakes = Some(&**w),
             Record::Telemetry(t) => {
                 last_t = last_t.max(rt::flightlog::telemetry_time(t));
                 match *t {
@@ -355,6 +384,12 @@ pub fn audit(
             canary_work_clock: canary_hist.map(|(_, clock)| clock.to_string()),
             canary_quantum_steps: canary_work.map(|c| c.quantum_steps),
             steal_ms: canary_work.and_then(|c| c.steal_ms),
+            stalls: late_wakes.map(|w| {
+                crate::stall_attribution::attribute(
+                    w,
+                    std::time::Duration::from_nanos(h.work.max_ns),
+                )
+            }),
         })
     } else if let Some(Telemetry::Ticks {
         ticks,
@@ -390,6 +425,7 @@ pub fn audit(
             canary_work_clock: None,
             canary_quantum_steps: None,
             steal_ms: None,
+            stalls: None,
         })
     } else {
         None
@@ -539,6 +575,27 @@ pub fn render(a: &AuditReport) -> String {
                 fmt_p(c)
             );
         }
+        if let Some(st) = &t.stalls {
+            let _ = writeln!(
+                s,
+                "  late wakes >= deadline_miss_us: {} ({} released together with a sleep-canary \
+                 stall: the machine; {} the rt thread's own){}",
+                st.rt_late_wakes,
+                st.host_stalls,
+                st.own,
+                st.not_attributed
+                    .as_ref()
+                    .map(|w| format!(" [not attributed: {w}]"))
+                    .unwrap_or_default()
+            );
+            for (t_s, late_ms, host) in &st.worst {
+                let _ = writeln!(
+                    s,
+                    "    due at {t_s:.3} s, {late_ms:.1} ms late{}",
+                    if *host { " (host stall)" } else { "" }
+                );
+            }
+        }
         if let Some((name, b)) = t.timing_baseline() {
             if b.p99_us > 0.0 {
                 let _ = writeln!(
@@ -625,6 +682,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.allow_misses,
         args.job_tolerance,
     );
+    if args.excuse_host_stalls {
+        excuse_host_stalls(&mut a, args.allow_misses, cfg.executor.deadline_miss_us);
+    }
     if args.timing == TimingGate::Relative {
         relative_timing(&mut a, args.lateness_ratio);
     }
@@ -800,6 +860,52 @@ mod tests {
         let v = gate(&h);
         assert_eq!(v.len(), 1, "{v:?}");
         assert!(v[0].contains("sleep-canary"), "{v:?}");
+    }
+
+    #[test]
+    fn host_stalls_are_shown_and_only_excused_when_asked() {
+        let cfg = Config::default();
+        let ms = Duration::from_millis;
+        let late = |canary_woke_ms: u64| {
+            Record::LateWakes(Box::new(rt::flightlog::LateWakesRecord {
+                rt: rt::flightlog::LateWakeList {
+                    threshold: ms(1),
+                    kept: vec![(ms(100), ms(5))],
+                    total: 1,
+                },
+                canary: Some(rt::flightlog::LateWakeList {
+                    threshold: Duration::from_micros(200),
+                    kept: vec![(ms(101), ms(canary_woke_ms - 101))],
+                    total: 1,
+                }),
+            }))
+        };
+        let gate = |recs: &[Record]| {
+            let mut a = audit(recs, &[], &cfg, 0, 1.25);
+            let strict = a.violations.clone();
+            excuse_host_stalls(&mut a, 0, cfg.executor.deadline_miss_us);
+            (strict, a)
+        };
+        // One tick woke 5 ms late (at 105 ms); the canary came out of the same stall at 105 ms.
+        let (strict, a) = gate(&[
+            Record::TickHistograms(Box::new(hists(20, 5_000))),
+            late(105),
+        ]);
+        assert_eq!(strict.len(), 1, "{strict:?}");
+        assert!(a.violations.is_empty(), "{:?}", a.violations);
+        let st = a.ticks.as_ref().unwrap().stalls.as_ref().unwrap();
+        assert_eq!((st.host_stalls, st.own), (1, 0));
+        assert!(render(&a).contains("1 released together with a sleep-canary stall"));
+        // The canary's stall ended 4 ms earlier: the late wake is the tick's own.
+        let (_, a) = gate(&[
+            Record::TickHistograms(Box::new(hists(20, 5_000))),
+            late(102),
+        ]);
+        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
+        assert!(a.violations[0].contains("not counting 0 host stalls"));
+        // An older log without late-wake times keeps the strict count.
+        let (_, a) = gate(&[Record::TickHistograms(Box::new(hists(20, 5_000)))]);
+        assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
     }
 
     #[test]

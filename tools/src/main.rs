@@ -12,6 +12,7 @@ mod dump;
 mod eval_rows;
 mod eval_seg;
 mod sim_frame;
+mod stall_attribution;
 mod tm;
 mod ugv;
 

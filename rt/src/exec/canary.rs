@@ -16,7 +16,7 @@
 //! thread, interrupts, frequency changes), not code: the audit prints it beside the rt tick's
 //! work so a tail of the tick can be told apart from a tail of the machine.
 
-use super::{Executor, Histogram, SkipPolicy, TickBody, TickControl};
+use super::{Executor, Histogram, LateWakes, SkipPolicy, TickBody, TickControl};
 use hal::Clock;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -64,19 +64,25 @@ pub struct CanaryStats {
     pub work: Histogram,
     /// Thread CPU time of the fixed quantum (empty where that clock is unavailable).
     pub work_cpu: Histogram,
+    /// The canary's own late wake-ups with their times (matched against the rt thread's by
+    /// the audit: both released at once is the machine, not the tick).
+    pub late_wakes: LateWakes,
 }
 
 /// Runs the canary executor (fixed work quantum per tick) at `rate_hz` with `policy` on the
 /// calling thread until `stop` is set, starting half a period after the call so that its
 /// wake-ups fall between the rt thread's when both start together (a pinned canary then never
-/// waits behind a tick on the same CPU).
+/// waits behind a tick on the same CPU). Wake-ups at least `late_wake` late are kept with
+/// their times (the first [`super::late_wakes::CANARY_LATE_WAKES_CAP`]).
 pub fn run_sleep_canary(
     clock: &dyn Clock,
     rate_hz: f64,
     policy: SkipPolicy,
+    late_wake: Duration,
     stop: &AtomicBool,
 ) -> CanaryStats {
-    let mut ex = Executor::new(clock, rate_hz, policy);
+    let mut ex = Executor::new(clock, rate_hz, policy)
+        .with_late_wakes(late_wake, super::late_wakes::CANARY_LATE_WAKES_CAP);
     clock.sleep_until(clock.now() + ex.period() / 2);
     ex.run(&mut FixedWorkUntil { stop });
     CanaryStats {
@@ -84,6 +90,7 @@ pub fn run_sleep_canary(
         lateness: ex.stats.lateness,
         work: ex.stats.work,
         work_cpu: ex.stats.work_cpu,
+        late_wakes: ex.stats.late_wakes,
     }
 }
 
@@ -99,8 +106,15 @@ mod tests {
         let stop = Arc::new(AtomicBool::new(false));
         let s2 = stop.clone();
         let c2 = clock.clone();
-        let h =
-            std::thread::spawn(move || run_sleep_canary(&c2, 500.0, SkipPolicy::SkipMissed, &s2));
+        let h = std::thread::spawn(move || {
+            run_sleep_canary(
+                &c2,
+                500.0,
+                SkipPolicy::SkipMissed,
+                Duration::from_millis(1),
+                &s2,
+            )
+        });
         std::thread::sleep(Duration::from_millis(300));
         stop.store(true, Ordering::Relaxed);
         let c = h.join().unwrap();

@@ -21,11 +21,13 @@
 
 pub mod canary;
 pub mod histogram;
+pub mod late_wakes;
 pub mod os;
 pub mod steal;
 
 pub use canary::{run_sleep_canary, CanaryStats};
 pub use histogram::Histogram;
+pub use late_wakes::{LateWake, LateWakes};
 
 use hal::Clock;
 use std::time::{Duration, Instant};
@@ -73,6 +75,8 @@ pub struct TickStats {
     /// tick's own cost, without preemption by other threads or processes. Empty where the
     /// clock is unavailable.
     pub work_cpu: Histogram,
+    /// Wake-ups at least the late-wake threshold late, with their times (see [`late_wakes`]).
+    pub late_wakes: LateWakes,
 }
 
 /// The fixed-rate loop.
@@ -102,15 +106,22 @@ impl<'c> Executor<'c> {
         self.period
     }
 
+    /// Keeps the times of the first `capacity` wake-ups at least `threshold` late (default
+    /// 1 ms and [`late_wakes::LATE_WAKES_CAP`]), for the audit's stall attribution.
+    pub fn with_late_wakes(mut self, threshold: Duration, capacity: usize) -> Self {
+        self.stats.late_wakes = LateWakes::new(threshold, capacity);
+        self
+    }
+
     /// Runs `body` until it returns [`TickControl::Stop`] (or `max_ticks`).
     pub fn run(&mut self, body: &mut dyn TickBody) {
         let mut deadline = self.clock.now();
         let mut k: u64 = 0;
         loop {
             let now = self.clock.now();
-            self.stats
-                .lateness
-                .record(now.checked_sub(deadline).unwrap_or_default());
+            let late = now.checked_sub(deadline).unwrap_or_default();
+            self.stats.lateness.record(late);
+            self.stats.late_wakes.record(deadline, late);
             let t0 = Instant::now();
             let c0 = thread_cpu_time();
             let ctl = body.tick(now, k);
@@ -261,6 +272,25 @@ mod tests {
         assert!(ex.stats.overruns >= 1);
         assert_eq!(ex.stats.skipped_ticks, 0);
         assert!(ex.stats.lateness.max_ns() > 0, "late ticks are recorded");
+        // The stall ended at 9 ms: the ticks due at 4 and 6 ms ran then, 5 and 3 ms late.
+        let ms = Duration::from_millis;
+        let kept = ex.stats.late_wakes.kept();
+        assert_eq!(ex.stats.late_wakes.total(), 2);
+        assert_eq!((kept[0].deadline, kept[0].late), (ms(4), ms(5)));
+        assert_eq!((kept[1].deadline, kept[1].woke()), (ms(6), ms(9)));
+    }
+
+    #[test]
+    fn late_wakes_below_the_threshold_are_not_kept() {
+        let c = VirtualClock::new();
+        let mut ex = Executor::new(&c, 500.0, SkipPolicy::CatchUp)
+            .with_late_wakes(Duration::from_millis(4), 8);
+        let mut b = Slow {
+            clock: c.clone(),
+            n: 0,
+        };
+        ex.run(&mut b);
+        assert_eq!(ex.stats.late_wakes.total(), 1, "only the 5 ms late wake");
     }
 
     #[test]

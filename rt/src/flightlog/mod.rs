@@ -29,8 +29,8 @@ pub mod writer;
 
 pub use reader::{FlightLogReader, ReadAll};
 pub use record::{
-    telemetry_time, CanaryWork, DriverCounters, HistogramRecord, Level, Record, RunInfo,
-    RunSummary, TextRecord, TickHistograms,
+    telemetry_time, CanaryWork, DriverCounters, HistogramRecord, LateWakeList, LateWakesRecord,
+    Level, Record, RunInfo, RunSummary, TextRecord, TickHistograms,
 };
 pub use writer::{FlightLogOptions, FlightLogger, LogHandle, LogStats, TelemetryObserver};
 

@@ -36,6 +36,10 @@ pub enum Record {
     /// The sleep canary's fixed work quantum (real clock; after `TickHistograms`): the
     /// machine's own spread of an unchanging tick body (`crate::exec::canary`).
     CanaryWork(Box<CanaryWork>),
+    /// Wake-ups at least `executor.deadline_miss_us` late, with their times, of the rt thread
+    /// and the sleep canary (real clock; closing record before the summary): what the audit uses to
+    /// tell a machine stall (both threads released together) from a late tick.
+    LateWakes(Box<LateWakesRecord>),
 }
 
 impl Record {
@@ -51,6 +55,7 @@ impl Record {
             Record::TickHistograms(_) => "TickHistograms",
             Record::Summary(_) => "Summary",
             Record::CanaryWork(_) => "CanaryWork",
+            Record::LateWakes(_) => "LateWakes",
         }
     }
 }
@@ -200,6 +205,37 @@ pub struct CanaryWork {
     /// Hypervisor steal time of the whole machine while the canary ran (`/proc/stat`,
     /// `crate::exec::steal`); `None` where the OS does not report it.
     pub steal_ms: Option<f64>,
+}
+
+/// Late wake-ups of one thread (`crate::exec::LateWakes`).
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct LateWakeList {
+    /// Wake-ups at least this late are listed.
+    pub threshold: Duration,
+    /// `(deadline, lateness)` of the first kept late wakes, process clock, in time order.
+    pub kept: Vec<(Duration, Duration)>,
+    /// Every late wake (kept or not).
+    pub total: u64,
+}
+
+impl LateWakeList {
+    pub fn from_exec(w: &crate::exec::LateWakes) -> Self {
+        LateWakeList {
+            threshold: w.threshold(),
+            kept: w.kept().iter().map(|l| (l.deadline, l.late)).collect(),
+            total: w.total(),
+        }
+    }
+}
+
+/// Late wake-ups of the rt thread and the sleep canary ([`Record::LateWakes`]).
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct LateWakesRecord {
+    /// The rt thread's wakes at least `executor.deadline_miss_us` late.
+    pub rt: LateWakeList,
+    /// The sleep canary's, down to a fifth of that threshold.
+    /// `None` when the canary did not run (`executor.bare_sleep_concurrent = false`).
+    pub canary: Option<LateWakeList>,
 }
 
 /// End-of-run summary.

@@ -385,9 +385,16 @@ pub fn audit(
             canary_quantum_steps: canary_work.map(|c| c.quantum_steps),
             steal_ms: canary_work.and_then(|c| c.steal_ms),
             stalls: late_wakes.map(|w| {
+                // The tick's own work: its thread CPU time where logged (a stall that hits
+                // inside a tick stretches its wall time, not its CPU time).
+                let own_work = if h.work_cpu.n > 0 {
+                    &h.work_cpu
+                } else {
+                    &h.work
+                };
                 crate::stall_attribution::attribute(
                     w,
-                    std::time::Duration::from_nanos(h.work.max_ns),
+                    std::time::Duration::from_nanos(own_work.max_ns),
                 )
             }),
         })
@@ -903,6 +910,18 @@ mod tests {
         ]);
         assert_eq!(a.violations.len(), 1, "{:?}", a.violations);
         assert!(a.violations[0].contains("not counting 0 host stalls"));
+        // A stall inside a tick stretches its wall time (3 ms here), not its CPU time: the
+        // attribution still holds.
+        let mut h = hists(20, 5_000);
+        let mut w = rt::exec::Histogram::new();
+        w.record(Duration::from_millis(3));
+        h.work = HistogramRecord::from_exec(&w);
+        let (_, a) = gate(&[Record::TickHistograms(Box::new(h)), late(105)]);
+        assert!(
+            a.violations.iter().all(|v| !v.contains("ticks woke")),
+            "{:?}",
+            a.violations
+        );
         // An older log without late-wake times keeps the strict count.
         let (_, a) = gate(&[Record::TickHistograms(Box::new(hists(20, 5_000)))]);
         assert_eq!(a.violations.len(), 1, "{:?}", a.violations);

@@ -9,8 +9,10 @@
 //! woke `w`) is a **host stall** when
 //! * the canary was due before `w`, was held at least `tol`, and woke within `tol` of `w`
 //!   (both released at once), and
-//! * no rt tick's own work reached the rt threshold (else that long tick could itself have held
-//!   the canary on a shared CPU and released both: then nothing is attributed).
+//! * no rt tick's own work (its thread CPU time where the log has it: a stall inside a tick
+//!   stretches the tick's wall time, not its CPU time) reached the rt threshold (else that long
+//!   tick could itself have held the canary on a shared CPU and released both: then nothing is
+//!   attributed).
 //!
 //! The canary shares the rt thread's CPU only when `rt_cpus` pins them: unpinned, a stall of
 //! the rt thread's CPU alone is not seen by a canary on another CPU and stays the tick's own.
@@ -42,7 +44,7 @@ pub struct StallAttribution {
 const WORST_LISTED: usize = 5;
 
 /// Attributes `rec`'s rt late wakes (see the module docs); `work_max` is the longest rt tick
-/// work of the run.
+/// work of the run (CPU time where logged).
 pub fn attribute(rec: &LateWakesRecord, work_max: Duration) -> StallAttribution {
     let rt_total = rec.rt.total;
     let mut a = StallAttribution {

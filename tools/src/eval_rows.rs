@@ -56,21 +56,16 @@ pub fn pool(
     let mut node_errors = NodeErrors::default();
     for (name, r) in reports {
         let dir = Path::new(name).parent().unwrap_or(Path::new("."));
-        for p in r.plants.iter().filter(|p| p.truth.is_some()) {
-            node_errors.add(dir, p);
-        }
         let row = AccuracySummary::compute(&r.plants, eta_sp_th);
         rows.push(json!({
             "report": name, "seed": r.seed, "plants": r.plants.len(),
             "nodes_exact_frac": row.as_ref().and_then(|s| s.nodes_exact_frac),
             "median_height_error_m": row.as_ref().and_then(|s| s.median_height_error_m),
         }));
-        with.extend(
-            r.plants
-                .iter()
-                .filter(|p| p.truth.is_some())
-                .map(|p| (r.seed, p)),
-        );
+        for p in r.plants.iter().filter(|p| p.truth.is_some()) {
+            node_errors.add(dir, p);
+            with.push((r.seed, p));
+        }
     }
     anyhow::ensure!(
         !with.is_empty(),

@@ -817,6 +817,15 @@ impl StemAxis {
         (x - ax, y - ay)
     }
 
+    /// Unit horizontal direction from the axis to the centroid of `c`; `None` when the centroid
+    /// lies within `min_r_m` of the axis (too close to have a direction).
+    fn direction_of(&self, c: &OrganCluster, min_r_m: f64) -> Option<(f64, f64)> {
+        let [cx, cy, cz] = c.centroid_m;
+        let (dx, dy) = self.offset(cx, cy, cz);
+        let r = dx.hypot(dy);
+        (r > min_r_m).then(|| (dx / r, dy / r))
+    }
+
     /// Horizontal distance of `p` from the axis at its height.
     fn radial_m(&self, p: &nalgebra::Point3<f32>) -> f64 {
         let (dx, dy) = self.offset(p.x as f64, p.y as f64, p.z as f64);
@@ -936,12 +945,7 @@ fn organ_nodes(
         // Direction of each cluster's centroid from the axis (None: too close to have one).
         let dir: Vec<Option<(f64, f64)>> = all
             .iter()
-            .map(|c| {
-                let [cx, cy, cz] = c.centroid_m;
-                let (dx, dy) = axis.offset(cx, cy, cz);
-                let r = dx.hypot(dy);
-                (r > cfg.r_pet_l_m).then(|| (dx / r, dy / r))
-            })
+            .map(|c| axis.direction_of(c, cfg.r_pet_l_m))
             .collect();
         let cos_max = cfg.node_merge_azimuth_deg.to_radians().cos();
         for i in 0..att.len() {
@@ -1099,12 +1103,10 @@ fn join_floating_blades(
     if floating.len() < 2 {
         return;
     }
-    let dir = |c: &OrganCluster| {
-        let [cx, cy, cz] = c.centroid_m;
-        let (dx, dy) = axis.offset(cx, cy, cz);
-        let r = dx.hypot(dy);
-        (r > cfg.r_pet_l_m).then(|| (dx / r, dy / r))
-    };
+    let dir: Vec<Option<(f64, f64)>> = floating
+        .iter()
+        .map(|&k| axis.direction_of(all[k], cfg.r_pet_l_m))
+        .collect();
     // Bounding box per group root (floating groups only), grown as they join.
     let mut bbox: std::collections::BTreeMap<usize, BladeBox> = floating
         .iter()
@@ -1112,13 +1114,9 @@ fn join_floating_blades(
         .collect();
     let cos_max = cfg.node_merge_azimuth_deg.to_radians().cos();
     let gap = cfg.node_blade_join_m as f32;
-    let trees: Vec<KdIndex> = floating
-        .iter()
-        .map(|&k| {
-            let p: Vec<_> = all[k].indices.iter().map(|&i| pts[i]).collect();
-            KdIndex::build(&p)
-        })
-        .collect();
+    // Point trees of the floating clusters, built the first time a pair needs one (most pairs
+    // fail the direction or blade-size test first).
+    let mut trees: Vec<Option<KdIndex>> = (0..floating.len()).map(|_| None).collect();
     for a in 0..floating.len() {
         for b in a + 1..floating.len() {
             let (ka, kb) = (floating[a], floating[b]);
@@ -1126,7 +1124,7 @@ fn join_floating_blades(
             if ra == rb {
                 continue;
             }
-            let same_way = match (dir(all[ka]), dir(all[kb])) {
+            let same_way = match (dir[a], dir[b]) {
                 (Some(u), Some(v)) => u.0 * v.0 + u.1 * v.1 >= cos_max,
                 _ => false,
             };
@@ -1137,11 +1135,14 @@ fn join_floating_blades(
             if !same_way || !joined.fits_one_blade(cfg) {
                 continue;
             }
-            let near = all[ka].indices.iter().any(|&i| {
-                trees[b]
-                    .nearest_bulk(&pts[i])
-                    .is_some_and(|(_, d)| d <= gap)
+            let tree = trees[b].get_or_insert_with(|| {
+                let p: Vec<_> = all[kb].indices.iter().map(|&i| pts[i]).collect();
+                KdIndex::build(&p)
             });
+            let near = all[ka]
+                .indices
+                .iter()
+                .any(|&i| tree.nearest_bulk(&pts[i]).is_some_and(|(_, d)| d <= gap));
             if near {
                 parent[ra] = rb;
                 bbox.remove(&ra);

@@ -6,6 +6,7 @@
 //! non-blocking (latest-value snapshots in, bounded mailboxes out). Drivers run their I/O on
 //! their own threads. Frames and units follow ALGORITHMS.md §1 (metres, radians, `T_A_B`).
 
+pub mod aruco;
 pub mod clock;
 pub mod kinematics;
 pub mod traits;

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod analyze;
+mod aruco;
 mod audit;
 mod bench;
 mod bench_core;
@@ -34,6 +35,8 @@ enum Cmd {
     Bench(bench::BenchCmd),
     /// IK success rate, accuracy and solve-time percentiles; prints one JSON line.
     BenchIk(bench_ik::Args),
+    /// ArUco detection and board pose on a camera image; prints one JSON line.
+    Aruco(aruco::Args),
     /// Run the offline plant pipeline on one merged plant cloud.
     Analyze(analyze::Args),
     /// Render one simulated camera frame to PLY.
@@ -59,6 +62,7 @@ fn main() -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Bench(c) => bench::run(c),
         Cmd::BenchIk(a) => bench_ik::run(a),
+        Cmd::Aruco(a) => aruco::run(a),
         Cmd::Analyze(a) => analyze::run(a),
         Cmd::SimFrame(a) => sim_frame::run(a),
         Cmd::Tm(c) => tm::run(c),

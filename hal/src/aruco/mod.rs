@@ -10,11 +10,13 @@ pub mod dictionary;
 pub mod gray;
 pub mod pose;
 pub mod render;
+pub mod stream;
 
 pub use detect::{ArucoDetector, DetectorParams, MarkerCorners};
 pub use dictionary::{CodeMatch, Dictionary};
 pub use gray::GrayImage;
 pub use pose::{estimate_board_pose, BoardLayout, BoardPose};
+pub use stream::{ArucoMarkerDetector, ArucoStats, ArucoStreamConfig, ColorSource, SourceError};
 
 /// Errors of the ArUco path.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -1,12 +1,12 @@
 //! `phenotool aruco`: ArUco detection and board pose on a camera image (PNG or PGM), with the
-//! detector the real-hardware path uses (`hal::aruco`); prints one JSON line. For bench checks of
-//! printed boards with the robot's camera before a row, and as the detector's timing benchmark
-//! (`--repeat`: median and max over repeated detections of the same image).
+//! detector the real-hardware path uses (`hal::aruco`, parameters from the config's
+//! `[camera.aruco]`); prints one JSON line. With `--board` that board's pose is estimated,
+//! otherwise every registered board's (`[[markers]] board`) that is in view. For bench checks
+//! of printed boards with the robot's camera before a row, and as the detector's timing
+//! benchmark (`--repeat`: median and max over repeated detections of the same image).
 
 use anyhow::Context;
-use hal::aruco::{
-    estimate_board_pose, ArucoDetector, BoardLayout, DetectorParams, Dictionary, GrayImage,
-};
+use hal::aruco::{estimate_board_pose, BoardLayout, GrayImage};
 use hal::types::Intrinsics;
 use serde_json::json;
 use std::path::PathBuf;
@@ -16,15 +16,15 @@ use std::time::Instant;
 pub struct Args {
     /// Camera image (8-bit PNG or binary PGM).
     pub image: PathBuf,
-    /// OpenCV dictionary name.
-    #[arg(long, default_value = "DICT_4X4_50")]
-    pub dictionary: String,
+    /// OpenCV dictionary name (default: the config's `[camera.aruco] dictionary`).
+    #[arg(long)]
+    pub dictionary: Option<String>,
     /// Board layout `MARKERS_X,MARKERS_Y,MARKER_LENGTH_M,SEPARATION_M,FIRST_ID`; with it the
     /// board pose `T_C_M` is estimated.
     #[arg(long)]
     pub board: Option<String>,
-    /// rt config whose `[camera] intrinsics` are used for the pose (scaled to the image size
-    /// when it differs).
+    /// rt config: `[camera] intrinsics` for the pose (scaled to the image size when it
+    /// differs), `[camera.aruco]` for the detector, `[[markers]]` for the registered boards.
     #[arg(long, default_value = "config/default.toml")]
     pub config: PathBuf,
     /// Detections to time.
@@ -57,9 +57,23 @@ fn parse_board(s: &str) -> anyhow::Result<BoardLayout> {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let img = GrayImage::read(&a.image).with_context(|| format!("{}", a.image.display()))?;
-    let dict = Dictionary::predefined(&a.dictionary)?;
-    let det = ArucoDetector::new(dict, DetectorParams::default());
-    let layout = a.board.as_deref().map(parse_board).transpose()?;
+    let cfg = rt::config::load(&a.config).with_context(|| format!("{}", a.config.display()))?;
+    let mut aruco = cfg.camera.aruco.clone();
+    if let Some(d) = &a.dictionary {
+        aruco.dictionary = d.clone();
+    }
+    let det = aruco.detector()?;
+    let boards: Vec<(String, BoardLayout)> = match a.board.as_deref() {
+        Some(b) => vec![("--board".into(), parse_board(b)?)],
+        None => cfg
+            .markers
+            .iter()
+            .filter_map(|m| {
+                m.board
+                    .map(|b| (format!("marker {} ({})", m.id, m.plant), b))
+            })
+            .collect(),
+    };
     let mut times_us = Vec::with_capacity(a.repeat.max(1));
     let mut found = Vec::new();
     for _ in 0..a.repeat.max(1) {
@@ -68,37 +82,35 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         times_us.push(t0.elapsed().as_secs_f64() * 1e6);
     }
     times_us.sort_by(|x, y| x.total_cmp(y));
-    let pose = match layout {
-        Some(l) => {
-            let cfg =
-                rt::config::load(&a.config).with_context(|| format!("{}", a.config.display()))?;
-            let c = &cfg.camera.intrinsics;
-            let (sx, sy) = (
-                img.width as f64 / c.width as f64,
-                img.height as f64 / c.height as f64,
-            );
-            let intr = Intrinsics {
-                width: img.width as u32,
-                height: img.height as u32,
-                fx: c.fx * sx,
-                fy: c.fy * sy,
-                cx: c.cx * sx,
-                cy: c.cy * sy,
-                distortion: c.distortion,
-            };
-            match estimate_board_pose(&l, &found, &intr) {
-                Ok(p) => {
-                    let t = p.t_c_m.translation.vector;
-                    let (r, pi, y) = p.t_c_m.rotation.euler_angles();
-                    json!({"markers": p.markers, "rms_px": p.rms_px,
-                           "xyz_m": [t.x, t.y, t.z],
-                           "rpy_deg": [r.to_degrees(), pi.to_degrees(), y.to_degrees()]})
-                }
-                Err(e) => json!({"error": e.to_string()}),
-            }
-        }
-        None => serde_json::Value::Null,
+    let c = &cfg.camera.intrinsics;
+    let (sx, sy) = (
+        img.width as f64 / c.width as f64,
+        img.height as f64 / c.height as f64,
+    );
+    let intr = Intrinsics {
+        width: img.width as u32,
+        height: img.height as u32,
+        fx: c.fx * sx,
+        fy: c.fy * sy,
+        cx: c.cx * sx,
+        cy: c.cy * sy,
+        distortion: c.distortion,
     };
+    let poses: Vec<_> = boards
+        .iter()
+        .filter(|(_, l)| found.iter().any(|m| l.contains(m.id)))
+        .map(|(name, l)| match estimate_board_pose(l, &found, &intr) {
+            Ok(p) => {
+                let t = p.t_c_m.translation.vector;
+                let (r, pi, y) = p.t_c_m.rotation.euler_angles();
+                json!({"board": name, "markers": p.markers, "of": l.count(), "rms_px": p.rms_px,
+                       "accepted": p.rms_px <= aruco.max_rms_px,
+                       "xyz_m": [t.x, t.y, t.z],
+                       "rpy_deg": [r.to_degrees(), pi.to_degrees(), y.to_degrees()]})
+            }
+            Err(e) => json!({"board": name, "error": e.to_string()}),
+        })
+        .collect();
     let markers: Vec<_> = found
         .iter()
         .map(|m| {
@@ -112,9 +124,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "op": "aruco",
             "image": a.image.display().to_string(),
             "width": img.width, "height": img.height,
-            "dictionary": a.dictionary,
+            "dictionary": aruco.dictionary,
             "markers": markers,
-            "board_pose": pose,
+            "board_poses": poses,
             "repeat": times_us.len(),
             "detect_median_us": times_us[times_us.len() / 2],
             "detect_max_us": times_us[times_us.len() - 1],

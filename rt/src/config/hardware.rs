@@ -142,6 +142,82 @@ pub struct CameraConfig {
     pub fps: u32,
     /// Marker detection rate at the closer view (~3 Hz in the thesis).
     pub detection_hz: f64,
+    /// ArUco detection on the colour stream (`hal = "real"`; the simulation reports its boards
+    /// through its noise model).
+    pub aruco: ArucoConfig,
+}
+
+/// `[camera.aruco]`: the real-hardware board detector (`hal::aruco`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArucoConfig {
+    /// OpenCV dictionary the boards were printed from.
+    pub dictionary: String,
+    /// Adaptive-threshold window sizes, px (odd, 3..=255).
+    pub threshold_windows_px: Vec<u32>,
+    /// Shortest marker side in the image, px.
+    pub min_side_px: f64,
+    /// A board pose whose corner reprojection RMS is above this is rejected, px.
+    pub max_rms_px: f64,
+    /// A newest frame older than this is no detection.
+    pub max_frame_age_ms: u32,
+}
+
+impl Default for ArucoConfig {
+    fn default() -> Self {
+        let d = hal::aruco::DetectorParams::default();
+        ArucoConfig {
+            dictionary: "DICT_4X4_50".into(),
+            threshold_windows_px: d.window_px.iter().map(|&w| w as u32).collect(),
+            min_side_px: d.min_side_px,
+            max_rms_px: 1.0,
+            max_frame_age_ms: 500,
+        }
+    }
+}
+
+impl ArucoConfig {
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        match hal::aruco::Dictionary::predefined(&self.dictionary) {
+            Ok(_) => {}
+            Err(e) => v.fail(
+                "dictionary",
+                format!("{:?}", self.dictionary),
+                e.to_string(),
+            ),
+        }
+        if self.threshold_windows_px.is_empty()
+            || self.threshold_windows_px.len() > 8
+            || self
+                .threshold_windows_px
+                .iter()
+                .any(|w| *w < 3 || *w > 255 || w % 2 == 0)
+        {
+            v.fail(
+                "threshold_windows_px",
+                format!("{:?}", self.threshold_windows_px),
+                "must hold 1..=8 odd window sizes in 3..=255",
+            );
+        }
+        v.range_f("min_side_px", self.min_side_px, 4.0, 2000.0);
+        v.positive_f("max_rms_px", self.max_rms_px, 20.0);
+        v.range("max_frame_age_ms", self.max_frame_age_ms, 1, 60_000);
+    }
+
+    /// The detector for this section (validated first).
+    pub fn detector(&self) -> Result<hal::aruco::ArucoDetector, hal::aruco::ArucoError> {
+        let dict = hal::aruco::Dictionary::predefined(&self.dictionary)?;
+        let params = hal::aruco::DetectorParams {
+            window_px: self
+                .threshold_windows_px
+                .iter()
+                .map(|&w| w as usize)
+                .collect(),
+            min_side_px: self.min_side_px,
+            ..Default::default()
+        };
+        Ok(hal::aruco::ArucoDetector::new(dict, params))
+    }
 }
 
 impl Default for CameraConfig {
@@ -152,6 +228,7 @@ impl Default for CameraConfig {
             t_ccolor_cdepth: PoseConfig::IDENTITY,
             fps: 30,
             detection_hz: 3.0,
+            aruco: ArucoConfig::default(),
         }
     }
 }
@@ -169,6 +246,11 @@ pub struct MarkerEntry {
     /// `T_M_M'`: board -> gravity-aligned helper frame (identity for a horizontal board).
     #[serde(default)]
     pub t_m_mprime: PoseConfig,
+    /// The printed board (`hal::aruco::BoardLayout`: markers_x, markers_y, marker_length_m,
+    /// separation_m, first_id; `{M}` at its centre, z out of the face). Needed with
+    /// `hal = "real"`, where the pose comes from detecting it; the simulation draws its own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub board: Option<hal::aruco::BoardLayout>,
 }
 
 impl CanConfig {
@@ -247,6 +329,7 @@ impl CameraConfig {
         self.t_ccolor_cdepth.validate(v, "t_ccolor_cdepth");
         v.range("fps", self.fps, 1, 300);
         v.positive_f("detection_hz", self.detection_hz, 300.0);
+        v.section("aruco", |v| self.aruco.validate(v));
     }
 }
 
@@ -277,6 +360,57 @@ pub(crate) fn validate_markers(markers: &[MarkerEntry], v: &mut Validator) {
             }
             m.t_m_p.validate(v, "t_m_p");
             m.t_m_mprime.validate(v, "t_m_mprime");
+            if let Some(b) = &m.board {
+                v.section("board", |v| {
+                    v.range("markers_x", b.markers_x, 1, 50);
+                    v.range("markers_y", b.markers_y, 1, 50);
+                    v.range_f("marker_length_m", b.marker_length_m, 0.005, 1.0);
+                    v.range_f("separation_m", b.separation_m, 0.0, 1.0);
+                    v.range("first_id", b.first_id, 0, 999);
+                });
+                let overlap = markers[..i].iter().filter_map(|o| o.board).any(|o| {
+                    b.first_id < o.first_id + o.count() && o.first_id < b.first_id + b.count()
+                });
+                if overlap {
+                    v.fail(
+                        "board.first_id",
+                        b.first_id,
+                        "the marker ids of two boards must not overlap (a marker must name one board)",
+                    );
+                }
+            }
+        });
+    }
+}
+
+/// With `hal = "real"`: every registry entry has its printed board, whose marker ids exist in
+/// `[camera.aruco] dictionary`.
+pub(crate) fn validate_real_boards(
+    markers: &[MarkerEntry],
+    aruco: &ArucoConfig,
+    v: &mut Validator,
+) {
+    let size = hal::aruco::Dictionary::predefined(&aruco.dictionary)
+        .map(|d| d.codes.len() as u32)
+        .ok();
+    for (i, m) in markers.iter().enumerate() {
+        v.section(&format!("markers[{i}]"), |v| match (&m.board, size) {
+            (None, _) => v.fail(
+                "board",
+                "(none)",
+                "hal = \"real\" needs the printed board of every marker (board = { markers_x, markers_y, marker_length_m, separation_m, first_id })",
+            ),
+            (Some(b), Some(n)) if b.first_id + b.count() > n => v.fail(
+                "board.first_id",
+                b.first_id,
+                format!(
+                    "ids {}..{} do not all exist in {} ({n} markers)",
+                    b.first_id,
+                    b.first_id + b.count(),
+                    aruco.dictionary
+                ),
+            ),
+            _ => {}
         });
     }
 }

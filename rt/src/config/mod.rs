@@ -220,6 +220,9 @@ impl Config {
                 ),
             );
         }
+        if self.hal == HalKind::Real {
+            hardware::validate_real_boards(&self.markers, &self.camera.aruco, v);
+        }
         if self.hal == HalKind::Real && self.markers.is_empty() {
             v.fail(
                 "markers",

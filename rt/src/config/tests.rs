@@ -123,10 +123,12 @@ frame_capacity_points = 921600
 id = 3
 plant = "p1"
 t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 1, markers_y = 1, marker_length_m = 0.05, separation_m = 0.0, first_id = 3 }
 [[markers]]
 id = 3
 plant = "p2"
 t_m_p = { xyz_m = [0.0, 0.1, -0.2], quat_xyzw = [0.0, 0.0, 0.0, 2.0] }
+board = { markers_x = 1, markers_y = 1, marker_length_m = 0.05, separation_m = 0.0, first_id = 4 }
 "#;
     let e = err_of(src);
     let keys = e.keys();
@@ -362,4 +364,63 @@ overhead_views = [{ above_top_m = 0.2, back_m = 0.1, look_at_frac = 0.4 }, { abo
     let src = "[stage2]\noverhead_views = [{ above_top_m = 0.2, back_m = 0.1, look_at = 0.4 }]\n";
     let msg = err_of(src).to_string();
     assert!(msg.contains("look_at"), "{msg}");
+}
+
+#[test]
+fn real_hal_needs_printed_boards_in_the_dictionary_and_aruco_rules_name_their_keys() {
+    let src = r#"
+hal = "real"
+clock = "real"
+[pools]
+frame_capacity_points = 921600
+[camera.aruco]
+dictionary = "DICT_4X4_50"
+threshold_windows_px = [11, 30]
+[[markers]]
+id = 1
+plant = "p1"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+[[markers]]
+id = 2
+plant = "p2"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 3, markers_y = 2, marker_length_m = 0.03, separation_m = 0.008, first_id = 46 }
+[[markers]]
+id = 3
+plant = "p3"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 2, markers_y = 2, marker_length_m = 0.03, separation_m = 0.008, first_id = 40 }
+"#;
+    let e = err_of(src);
+    let keys = e.keys();
+    let s = e.to_string();
+    assert!(keys.contains(&"markers[0].board"), "{s}");
+    // 46..52 is past DICT_4X4_50's 50 markers
+    assert!(keys.contains(&"markers[1].board.first_id"), "{s}");
+    assert!(s.contains("DICT_4X4_50 (50 markers)"), "{s}");
+    // 40..44 is fine on its own
+    assert!(!keys.contains(&"markers[2].board.first_id"), "{s}");
+    assert!(keys.contains(&"camera.aruco.threshold_windows_px"), "{s}");
+
+    let overlap = r#"
+[camera.aruco]
+dictionary = "DICT_9X9"
+[[markers]]
+id = 1
+plant = "p1"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 2, markers_y = 1, marker_length_m = 0.03, separation_m = 0.008, first_id = 4 }
+[[markers]]
+id = 2
+plant = "p2"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 1, markers_y = 1, marker_length_m = 0.0, separation_m = 0.0, first_id = 5 }
+"#;
+    let e = err_of(overlap);
+    let keys = e.keys();
+    let s = e.to_string();
+    assert!(keys.contains(&"markers[1].board.first_id"), "{s}");
+    assert!(s.contains("must not overlap"), "{s}");
+    assert!(keys.contains(&"markers[1].board.marker_length_m"), "{s}");
+    assert!(keys.contains(&"camera.aruco.dictionary"), "{s}");
 }

@@ -8,6 +8,7 @@
 
 pub mod aruco;
 pub mod clock;
+pub mod d435;
 pub mod kinematics;
 pub mod traits;
 pub mod types;

@@ -16,6 +16,7 @@ pub mod mission;
 pub mod planner_thread;
 pub mod pool;
 pub mod queues;
+pub mod real_rig;
 pub mod replay;
 pub mod report;
 pub mod rig;

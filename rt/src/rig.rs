@@ -3,7 +3,8 @@
 //! 5); its marker registry comes from the simulated world (the boards it mounted), and its frames
 //! carry per-point ground-truth organ labels in the label channel (evaluation only).
 //! `loopback` ([`crate::loopback_rig`]) puts the real drivers between the mission and mock
-//! peers that move the same simulated world; `real` is not wired yet (a typed error says so).
+//! peers that move the same simulated world; `real` ([`crate::real_rig`]) opens the D435, the ArUco
+//! thread and the drivers of the robot itself.
 
 use crate::camera_thread::FrameSource;
 use crate::mission::params::{RegistryEntry, MAX_MARKERS};
@@ -20,8 +21,10 @@ use std::time::Duration;
 /// Why a rig could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum RigError {
-    #[error("hal = \"{0}\" is not wired into phenobot yet (\"sim\" and \"loopback\" are): the TM5-900 and UGV drivers exist, but no RealSense depth / ArUco detector backend is built, so a real mission has no camera")]
-    NotWired(&'static str),
+    #[error("camera: {0}")]
+    Camera(String),
+    #[error("driver: {0}")]
+    Driver(String),
     #[error("the simulated world has no plant on the aisle side")]
     NoPlants,
     #[error("loopback rig: {0}")]

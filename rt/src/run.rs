@@ -17,6 +17,7 @@ use crate::planner_thread::record::PlantRecord;
 use crate::planner_thread::{spawn_planner, PlannerWorker};
 use crate::pool::CloudPool;
 use crate::queues::{Links, PlantStatus};
+use crate::real_rig::real_rig;
 use crate::report::{
     write_report, AccuracySummary, ReportContext, ReportError, ReportFiles, RunReport,
     TimingReport, Truth,
@@ -187,7 +188,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             };
             sim_rig(&setup::hal_sim_config(&cfg), cfg.sim.seed, max)?
         }
-        HalKind::Real => return Err(RigError::NotWired("real").into()),
+        HalKind::Real => real_rig(&cfg, clock.clone())?,
         HalKind::Loopback => loopback_rig(&cfg, clock.clone(), req.loopback_faults)?,
     };
     let t_f_c = rig.t_f_c;

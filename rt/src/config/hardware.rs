@@ -145,6 +145,84 @@ pub struct CameraConfig {
     /// ArUco detection on the colour stream (`hal = "real"`; the simulation reports its boards
     /// through its noise model).
     pub aruco: ArucoConfig,
+    /// The RealSense D435's V4L2 streams (`hal = "real"`).
+    pub d435: D435Config,
+}
+
+/// `[camera.d435]`: the D435 read through Video4Linux2 (`hal::d435`). The colour stream is
+/// `[camera] intrinsics` (YUYV at its width x height, `fps`); the depth stream is `Z16` at
+/// `depth_intrinsics`' size.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct D435Config {
+    /// Depth node (`v4l2-ctl --list-devices`: the D435's `Z16 ` node).
+    pub depth_device: std::path::PathBuf,
+    /// Colour node (the `YUYV` node).
+    pub color_device: std::path::PathBuf,
+    /// Depth-stream intrinsics (`rs-enumerate-devices -c`, or the factory calibration).
+    pub depth_intrinsics: IntrinsicsConfig,
+    /// Metres per depth unit (D435 default 0.001).
+    pub depth_scale_m: f64,
+    /// Depths kept, m.
+    pub depth_range_m: [f64; 2],
+    /// Longest wait for a frame.
+    pub frame_timeout_ms: u32,
+    /// The colour frame paired with a depth frame is at most this much older.
+    pub max_color_lag_ms: u32,
+}
+
+impl Default for D435Config {
+    fn default() -> Self {
+        D435Config {
+            depth_device: "/dev/video0".into(),
+            color_device: "/dev/video4".into(),
+            depth_intrinsics: IntrinsicsConfig {
+                width: 848,
+                height: 480,
+                fx: 421.0,
+                fy: 421.0,
+                cx: 424.0,
+                cy: 240.0,
+                distortion: [0.0; 5],
+            },
+            depth_scale_m: 0.001,
+            depth_range_m: [0.105, 2.0],
+            frame_timeout_ms: 500,
+            max_color_lag_ms: 100,
+        }
+    }
+}
+
+impl D435Config {
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        v.non_empty("depth_device", &self.depth_device.to_string_lossy());
+        v.non_empty("color_device", &self.color_device.to_string_lossy());
+        if self.depth_device == self.color_device {
+            v.fail(
+                "color_device",
+                self.color_device.display(),
+                "must differ from depth_device (the D435 has a node per stream)",
+            );
+        }
+        v.section("depth_intrinsics", |v| {
+            validate_intrinsics(&self.depth_intrinsics, v)
+        });
+        v.positive_f("depth_scale_m", self.depth_scale_m, 0.1);
+        v.ordered_pair("depth_range_m", self.depth_range_m);
+        v.range_arr("depth_range_m", &self.depth_range_m, 0.0, 20.0);
+        v.range("frame_timeout_ms", self.frame_timeout_ms, 1, 60_000);
+        v.range("max_color_lag_ms", self.max_color_lag_ms, 1, 60_000);
+    }
+}
+
+fn validate_intrinsics(k: &IntrinsicsConfig, v: &mut Validator) {
+    v.range("width", k.width, 1, 8192);
+    v.range("height", k.height, 1, 8192);
+    v.positive_f("fx", k.fx, 1e5);
+    v.positive_f("fy", k.fy, 1e5);
+    v.range_f("cx", k.cx, 0.0, f64::from(k.width));
+    v.range_f("cy", k.cy, 0.0, f64::from(k.height));
+    v.range_arr("distortion", &k.distortion, -10.0, 10.0);
 }
 
 /// `[camera.aruco]`: the real-hardware board detector (`hal::aruco`).
@@ -229,6 +307,7 @@ impl Default for CameraConfig {
             fps: 30,
             detection_hz: 3.0,
             aruco: ArucoConfig::default(),
+            d435: D435Config::default(),
         }
     }
 }
@@ -315,21 +394,13 @@ impl TmConfig {
 
 impl CameraConfig {
     pub(crate) fn validate(&self, v: &mut Validator) {
-        v.section("intrinsics", |v| {
-            let k = &self.intrinsics;
-            v.range("width", k.width, 1, 8192);
-            v.range("height", k.height, 1, 8192);
-            v.positive_f("fx", k.fx, 1e5);
-            v.positive_f("fy", k.fy, 1e5);
-            v.range_f("cx", k.cx, 0.0, f64::from(k.width));
-            v.range_f("cy", k.cy, 0.0, f64::from(k.height));
-            v.range_arr("distortion", &k.distortion, -10.0, 10.0);
-        });
+        v.section("intrinsics", |v| validate_intrinsics(&self.intrinsics, v));
         self.t_f_c.validate(v, "t_f_c");
         self.t_ccolor_cdepth.validate(v, "t_ccolor_cdepth");
         v.range("fps", self.fps, 1, 300);
         v.positive_f("detection_hz", self.detection_hz, 300.0);
         v.section("aruco", |v| self.aruco.validate(v));
+        v.section("d435", |v| self.d435.validate(v));
     }
 }
 

@@ -1,0 +1,160 @@
+//! `hal = "real"`: the robot's own devices. The camera comes first, so a missing D435 refuses
+//! the run before a driver connects or anything moves: the D435's colour stream (`YUYV`,
+//! `[camera] intrinsics`) and depth stream (`Z16`, `[camera.d435]`) through V4L2
+//! (`hal::d435`), the ArUco thread on the colour stream with the registry's printed boards
+//! (`hal::aruco`), then the TM5-900 driver (`[tm]`) and the UGV link (`[can]`: SocketCAN or
+//! cannelloni). Nothing here has run against the robot's hardware yet (see README).
+
+use crate::camera_thread::CameraSource;
+use crate::config::{CanTransportKind, Config};
+use crate::mission::params::RegistryEntry;
+use crate::rig::{counter_pairs, CounterSource, Rig, RigError};
+use hal::aruco::{ArucoMarkerDetector, ArucoStreamConfig};
+use hal::d435::convert::DepthToCloud;
+use hal::d435::v4l2::V4l2Stream;
+use hal::d435::{ColorHub, D435Camera, D435Counters, D435Options};
+use hal::tm::Tm5Driver;
+use hal::ugv::{CannelloniUdp, SocketCan, UgvLink, UgvLinkConfig};
+use hal::Clock;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Opens the camera, starts the ArUco thread and the arm and UGV drivers.
+pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
+    let cam = &cfg.camera;
+    let d = &cam.d435;
+    let color_intr = cam.intrinsics.to_hal();
+    let depth_intr = d.depth_intrinsics.to_hal();
+    let frame_timeout = Duration::from_millis(u64::from(d.frame_timeout_ms));
+    let camera_err = |e: hal::d435::StreamError| RigError::Camera(e.to_string());
+    let color = V4l2Stream::open(
+        &d.color_device,
+        *b"YUYV",
+        color_intr.width,
+        color_intr.height,
+        cam.fps,
+    )
+    .map_err(camera_err)?;
+    let depth = V4l2Stream::open(
+        &d.depth_device,
+        *b"Z16 ",
+        depth_intr.width,
+        depth_intr.height,
+        cam.fps,
+    )
+    .map_err(camera_err)?;
+    let d435_counters = Arc::new(D435Counters::default());
+    let hub = Arc::new(
+        ColorHub::start(
+            color,
+            color_intr,
+            clock.clone(),
+            frame_timeout,
+            d435_counters.clone(),
+        )
+        .map_err(camera_err)?,
+    );
+    let conv = DepthToCloud::new(
+        depth_intr,
+        color_intr,
+        cam.t_ccolor_cdepth.to_isometry(),
+        d.depth_scale_m,
+        d.depth_range_m,
+    );
+    let camera = D435Camera::new(
+        depth,
+        hub.clone(),
+        conv,
+        clock.clone(),
+        D435Options {
+            frame_timeout,
+            max_color_lag: Duration::from_millis(u64::from(d.max_color_lag_ms)),
+        },
+    )
+    .map_err(camera_err)?;
+    let detector = ArucoMarkerDetector::start(
+        hub.source(frame_timeout),
+        ArucoStreamConfig {
+            detector: cam
+                .aruco
+                .detector()
+                .map_err(|e| RigError::Camera(e.to_string()))?,
+            boards: cfg
+                .markers
+                .iter()
+                .filter_map(|m| m.board.map(|b| (m.id, b)))
+                .collect(),
+            max_rms_px: cam.aruco.max_rms_px,
+            max_frame_age: Duration::from_millis(u64::from(cam.aruco.max_frame_age_ms)),
+            max_consecutive_lost: 0,
+        },
+    )
+    .map_err(|e| RigError::Camera(format!("aruco thread: {e}")))?;
+
+    let arm = Tm5Driver::start(cfg.tm.driver_config(), clock.clone())
+        .map_err(|e| RigError::Driver(format!("tm5: {e}")))?;
+    let link = UgvLinkConfig {
+        motion_period_ms: u64::from(cfg.can.command_period_ms),
+        ..Default::default()
+    };
+    let ugv = match cfg.can.transport {
+        CanTransportKind::Socketcan => {
+            let t = SocketCan::open(&cfg.can.iface)
+                .map_err(|e| RigError::Driver(format!("can {}: {e}", cfg.can.iface)))?;
+            UgvLink::start(t, link, clock.clone())
+        }
+        CanTransportKind::Cannelloni => {
+            let t = CannelloniUdp::bind(cfg.can.cannelloni_local, cfg.can.cannelloni_remote)
+                .map_err(|e| RigError::Driver(format!("cannelloni: {e}")))?;
+            UgvLink::start(t, link, clock.clone())
+        }
+    }
+    .map_err(|e| RigError::Driver(format!("ugv link: {e}")))?;
+
+    let mut registry = heapless::Vec::new();
+    let mut names = Vec::new();
+    for m in &cfg.markers {
+        let entry = RegistryEntry {
+            marker_id: m.id,
+            plant_name_index: names.len() as u16,
+            t_m_p: m.t_m_p.to_isometry(),
+            t_m_mprime: m.t_m_mprime.to_isometry(),
+        };
+        if registry.push(entry).is_err() {
+            break; // check-config bounds the registry to MAX_MARKERS
+        }
+        names.push(m.plant.clone());
+    }
+    let (tm_c, ugv_c, aruco_c) = (arm.counters(), ugv.counters(), detector.counters());
+    let d435_c = d435_counters;
+    Ok(Rig {
+        arm: Box::new(arm),
+        ugv: Box::new(ugv),
+        detector: Box::new(detector),
+        camera: Box::new(CameraSource(camera)),
+        registry,
+        plant_names: names,
+        t_f_c: cam.t_f_c.to_isometry(),
+        truth: Vec::new(),
+        frame_points: (depth_intr.width * depth_intr.height) as usize,
+        counters: vec![
+            CounterSource {
+                driver: "tm5".into(),
+                read: Box::new(move || counter_pairs(&tm_c.snapshot())),
+            },
+            CounterSource {
+                driver: "ugv".into(),
+                read: Box::new(move || counter_pairs(&ugv_c.snapshot())),
+            },
+            CounterSource {
+                driver: "d435".into(),
+                read: Box::new(move || counter_pairs(&d435_c.snapshot())),
+            },
+            CounterSource {
+                driver: "aruco".into(),
+                read: Box::new(move || counter_pairs(&aruco_c.snapshot())),
+            },
+        ],
+        guards: vec![Box::new(hub)],
+    })
+}

@@ -143,6 +143,7 @@ fn config(max_rms_px: f64) -> ArucoStreamConfig {
         max_rms_px,
         max_frame_age: Duration::from_millis(500),
         max_consecutive_lost: 0,
+        min_period: Duration::ZERO,
     }
 }
 
@@ -238,5 +239,26 @@ fn poses_above_the_rms_limit_are_rejected_and_counted() {
     assert!(
         out.is_empty(),
         "the frame was seen, with no registered board in it"
+    );
+}
+
+#[test]
+fn frames_sooner_than_min_period_are_skipped_and_counted() {
+    let t0 = Instant::now();
+    let mut cfg = config(1.0);
+    cfg.min_period = Duration::from_millis(70);
+    // 30 frames 20 ms apart (0.6 s): about one in four is detected on
+    let det = ArucoMarkerDetector::start(Rendered::new(30, vec![], t0), cfg).unwrap();
+    wait_for(|| !det.io_alive());
+    let elapsed = t0.elapsed();
+    let s = det.stats();
+    assert_eq!(s.frames, 30);
+    assert_eq!(s.frames_skipped + s.frames_with_boards, 30, "{s:?}");
+    // detections are >= 70 ms apart, whatever the machine's load did to the frame spacing
+    let most = 1 + (elapsed.as_millis() / 70) as u64;
+    assert!(
+        (2..=most).contains(&s.frames_with_boards) && s.frames_skipped > 0,
+        "detected on {} of 30 frames in {elapsed:?} (at most {most})",
+        s.frames_with_boards
     );
 }

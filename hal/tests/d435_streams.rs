@@ -329,6 +329,7 @@ fn the_colour_stream_feeds_the_aruco_thread() {
         max_rms_px: 1.0,
         max_frame_age: Duration::from_millis(500),
         max_consecutive_lost: 0,
+        min_period: Duration::ZERO,
     };
     let mut det = ArucoMarkerDetector::start(hub.source(Duration::from_millis(200)), cfg).unwrap();
     let mut out = heapless::Vec::<MarkerDetection, 8>::new();

@@ -87,6 +87,8 @@ pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
             max_rms_px: cam.aruco.max_rms_px,
             max_frame_age: Duration::from_millis(u64::from(cam.aruco.max_frame_age_ms)),
             max_consecutive_lost: 0,
+            // twice the mission's poll rate: every poll finds a frame it has not seen
+            min_period: Duration::from_secs_f64(0.5 / cam.detection_hz.max(0.1)),
         },
     )
     .map_err(|e| RigError::Camera(format!("aruco thread: {e}")))?;

@@ -52,6 +52,10 @@ pub struct ArucoStreamConfig {
     pub max_frame_age: Duration,
     /// Consecutive lost frames after which the thread gives up (0 = never).
     pub max_consecutive_lost: u32,
+    /// Frames arriving sooner than this after the last one detected on are skipped (counted):
+    /// the mission polls at `[camera] detection_hz`, so detecting every 30 fps frame would only
+    /// burn a core. `Duration::ZERO` = every frame.
+    pub min_period: Duration,
 }
 
 /// What the thread did (all monotonic counts, read with `snapshot`).
@@ -59,6 +63,8 @@ pub struct ArucoStreamConfig {
 pub struct ArucoCounters {
     pub frames: AtomicU64,
     pub frames_lost: AtomicU64,
+    /// Frames not detected on ([`ArucoStreamConfig::min_period`]).
+    pub frames_skipped: AtomicU64,
     pub frames_with_boards: AtomicU64,
     pub boards_reported: AtomicU64,
     pub poses_rejected: AtomicU64,
@@ -75,6 +81,7 @@ pub struct ArucoCounters {
 pub struct ArucoStats {
     pub frames: u64,
     pub frames_lost: u64,
+    pub frames_skipped: u64,
     pub frames_with_boards: u64,
     pub boards_reported: u64,
     pub poses_rejected: u64,
@@ -91,6 +98,7 @@ impl ArucoCounters {
         ArucoStats {
             frames: g(&self.frames),
             frames_lost: g(&self.frames_lost),
+            frames_skipped: g(&self.frames_skipped),
             frames_with_boards: g(&self.frames_with_boards),
             boards_reported: g(&self.boards_reported),
             poses_rejected: g(&self.poses_rejected),
@@ -228,6 +236,7 @@ fn run<S: ColorSource>(
     let mut img = GrayImage::new(intr.width as usize, intr.height as usize, 0);
     let mut seq = 0u64;
     let mut lost_in_a_row = 0u32;
+    let mut last_detected: Option<Duration> = None;
     while !shutdown.load(Ordering::Acquire) {
         let stamp = match source.next_frame(&mut img) {
             Ok(s) => s,
@@ -249,6 +258,11 @@ fn run<S: ColorSource>(
         };
         lost_in_a_row = 0;
         c.frames.fetch_add(1, Ordering::Relaxed);
+        if last_detected.is_some_and(|t| stamp.saturating_sub(t) < cfg.min_period) {
+            c.frames_skipped.fetch_add(1, Ordering::Relaxed);
+            continue;
+        }
+        last_detected = Some(stamp);
         let t0 = Instant::now();
         let found = cfg.detector.detect(&img);
         let mut f = FrameDetections {

@@ -19,8 +19,16 @@ use hal::Clock;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// Opens the camera, starts the ArUco thread and the arm and UGV drivers.
-pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
+/// The opened D435: the camera (depth + newest colour -> cloud), its colour hub and counters.
+pub struct OpenedD435 {
+    pub camera: D435Camera<V4l2Stream>,
+    pub hub: Arc<ColorHub>,
+    pub counters: Arc<D435Counters>,
+}
+
+/// Opens the D435's colour and depth nodes of `[camera]` / `[camera.d435]` and starts the
+/// colour thread (also `phenotool d435 snap`).
+pub fn open_d435(cfg: &Config, clock: Arc<dyn Clock>) -> Result<OpenedD435, RigError> {
     let cam = &cfg.camera;
     let d = &cam.d435;
     let color_intr = cam.intrinsics.to_hal();
@@ -43,14 +51,14 @@ pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
         cam.fps,
     )
     .map_err(camera_err)?;
-    let d435_counters = Arc::new(D435Counters::default());
+    let counters = Arc::new(D435Counters::default());
     let hub = Arc::new(
         ColorHub::start(
             color,
             color_intr,
             clock.clone(),
             frame_timeout,
-            d435_counters.clone(),
+            counters.clone(),
         )
         .map_err(camera_err)?,
     );
@@ -65,13 +73,29 @@ pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
         depth,
         hub.clone(),
         conv,
-        clock.clone(),
+        clock,
         D435Options {
             frame_timeout,
             max_color_lag: Duration::from_millis(u64::from(d.max_color_lag_ms)),
         },
     )
     .map_err(camera_err)?;
+    Ok(OpenedD435 {
+        camera,
+        hub,
+        counters,
+    })
+}
+
+/// Opens the camera, starts the ArUco thread and the arm and UGV drivers.
+pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
+    let cam = &cfg.camera;
+    let frame_timeout = Duration::from_millis(u64::from(cam.d435.frame_timeout_ms));
+    let OpenedD435 {
+        camera,
+        hub,
+        counters: d435_counters,
+    } = open_d435(cfg, clock.clone())?;
     let detector = ArucoMarkerDetector::start(
         hub.source(frame_timeout),
         ArucoStreamConfig {
@@ -138,7 +162,7 @@ pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
         plant_names: names,
         t_f_c: cam.t_f_c.to_isometry(),
         truth: Vec::new(),
-        frame_points: (depth_intr.width * depth_intr.height) as usize,
+        frame_points: (cam.d435.depth_intrinsics.width * cam.d435.depth_intrinsics.height) as usize,
         counters: vec![
             CounterSource {
                 driver: "tm5".into(),

@@ -9,6 +9,7 @@ mod bench;
 mod bench_core;
 mod bench_ik;
 mod bench_plant;
+mod d435;
 mod dump;
 mod eval_rows;
 mod eval_seg;
@@ -37,6 +38,9 @@ enum Cmd {
     BenchIk(bench_ik::Args),
     /// ArUco detection and board pose on a camera image; prints one JSON line.
     Aruco(aruco::Args),
+    /// D435 bring-up: capture with the controller's camera path, save a colour image and a cloud.
+    #[command(subcommand)]
+    D435(d435::D435Cmd),
     /// Run the offline plant pipeline on one merged plant cloud.
     Analyze(analyze::Args),
     /// Render one simulated camera frame to PLY.
@@ -63,6 +67,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Bench(c) => bench::run(c),
         Cmd::BenchIk(a) => bench_ik::run(a),
         Cmd::Aruco(a) => aruco::run(a),
+        Cmd::D435(c) => d435::run(c),
         Cmd::Analyze(a) => analyze::run(a),
         Cmd::SimFrame(a) => sim_frame::run(a),
         Cmd::Tm(c) => tm::run(c),

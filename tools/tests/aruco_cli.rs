@@ -63,3 +63,30 @@ fn a_malformed_board_option_is_refused_with_the_format() {
         "{err}"
     );
 }
+
+#[test]
+fn d435_snap_without_the_camera_names_the_missing_node() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let template = std::fs::read_to_string(format!("{root}/config/tm5-900-real.toml")).unwrap();
+    let cfg = template
+        .replace("/dev/video4", "/nonexistent/phenobot-colour")
+        .replace("/dev/video0", "/nonexistent/phenobot-depth");
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("d435-snap-test");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("real.toml");
+    std::fs::write(&path, cfg).unwrap();
+    let out = phenotool()
+        .args(["d435", "snap", "--config"])
+        .arg(&path)
+        .arg("--out")
+        .arg(dir.join("snap"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/nonexistent/phenobot-colour"), "{err}");
+    assert!(
+        !dir.join("snap").exists(),
+        "nothing written without a camera"
+    );
+}

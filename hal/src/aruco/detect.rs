@@ -22,9 +22,9 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 /// Detector parameters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DetectorParams {
-    /// Adaptive-threshold window sizes, px (odd).
+    /// Adaptive-threshold window sizes, px (odd; clamped to 3..=255).
     pub window_px: Vec<usize>,
-    /// A pixel is dark at this many grey levels below its window mean.
+    /// A pixel is dark at this many grey levels below its window mean (rounded to a whole level).
     pub threshold_offset: f64,
     /// Shortest quad side, px.
     pub min_side_px: f64,
@@ -83,9 +83,22 @@ impl ArucoDetector {
             return out;
         }
         let integral = Integral::of(img);
+        let mut scratch = Scratch {
+            dark: vec![false; img.width * img.height],
+            label: vec![0; img.width * img.height],
+            next_label: 1,
+            row_ext: vec![(usize::MAX, 0); img.height],
+            touched: Vec::new(),
+            stack: Vec::new(),
+        };
         for &win in &self.params.window_px {
-            let dark = integral.dark_mask(img, win.max(3) | 1, self.params.threshold_offset);
-            for quad in self.quads(img, &dark) {
+            integral.dark_mask(
+                img,
+                win.clamp(3, 255) | 1,
+                self.params.threshold_offset,
+                &mut scratch.dark,
+            );
+            for quad in self.quads(img, &mut scratch) {
                 let Some(refined) = refine_corners(img, &quad) else {
                     continue;
                 };
@@ -112,51 +125,39 @@ impl ArucoDetector {
         out
     }
 
-    /// Candidate quads (corners clockwise in the image) from the dark components.
-    fn quads(&self, img: &GrayImage, dark: &[bool]) -> Vec<[Vector2<f64>; 4]> {
+    /// Candidate quads (corners clockwise in the image) from the dark components of
+    /// `scratch.dark`.
+    fn quads(&self, img: &GrayImage, sc: &mut Scratch) -> Vec<[Vector2<f64>; 4]> {
         let (w, h) = (img.width, img.height);
         let p = &self.params;
         let max_side = p.max_side_frac * w.max(h) as f64;
         let min_px = (p.min_side_px * p.min_side_px * 0.25) as usize; // a border ring at least
         let max_px = (max_side * max_side) as usize;
-        let mut label = vec![u32::MAX; w * h];
-        let mut stack = Vec::new();
-        let mut rows: Vec<(usize, usize, usize)> = Vec::new(); // (y, xmin, xmax)
+        // labels below `first` are earlier windows' (unvisited in this one)
+        let first = sc.next_label;
         let mut out = Vec::new();
-        let mut next = 0u32;
         for start in 0..w * h {
-            if !dark[start] || label[start] != u32::MAX {
+            if !sc.dark[start] || sc.label[start] >= first {
                 continue;
             }
-            label[start] = next;
-            stack.push(start);
-            rows.clear();
+            let this = sc.next_label;
+            sc.next_label += 1;
+            sc.label[start] = this;
+            sc.stack.push(start);
             let mut count = 0usize;
-            let (mut y_lo, mut y_hi) = (usize::MAX, 0);
-            let mut extent: Vec<(usize, usize)> = Vec::new(); // per row (min, max), lazily sized
-            while let Some(i) = stack.pop() {
+            while let Some(i) = sc.stack.pop() {
                 count += 1;
                 let (x, y) = (i % w, i / w);
-                if y < y_lo || y > y_hi || extent.is_empty() {
-                    // re-base the extent table when the component grows past it
-                    let lo = y_lo.min(y);
-                    let hi = if extent.is_empty() { y } else { y_hi.max(y) };
-                    let mut ext = vec![(usize::MAX, 0usize); hi - lo + 1];
-                    if !extent.is_empty() {
-                        for (k, e) in extent.iter().enumerate() {
-                            ext[y_lo + k - lo] = *e;
-                        }
-                    }
-                    extent = ext;
-                    y_lo = lo;
-                    y_hi = hi;
+                let e = &mut sc.row_ext[y];
+                if e.0 == usize::MAX {
+                    sc.touched.push(y);
                 }
-                let e = &mut extent[y - y_lo];
                 e.0 = e.0.min(x);
                 e.1 = e.1.max(x);
+                let (dark, label, stack) = (&sc.dark, &mut sc.label, &mut sc.stack);
                 let mut push = |j: usize| {
-                    if dark[j] && label[j] == u32::MAX {
-                        label[j] = next;
+                    if dark[j] && label[j] < first {
+                        label[j] = this;
                         stack.push(j);
                     }
                 };
@@ -173,17 +174,19 @@ impl ArucoDetector {
                     push(i + w);
                 }
             }
-            next += 1;
-            if count < min_px || count > max_px {
-                continue;
-            }
-            let mut pts: Vec<Vector2<f64>> = Vec::with_capacity(2 * extent.len());
-            for (k, e) in extent.iter().enumerate() {
-                if e.0 != usize::MAX {
-                    let y = (y_lo + k) as f64;
-                    pts.push(Vector2::new(e.0 as f64, y));
-                    pts.push(Vector2::new(e.1 as f64, y));
+            let keep = count >= min_px && count <= max_px;
+            let mut pts: Vec<Vector2<f64>> = Vec::new();
+            for &y in &sc.touched {
+                let e = sc.row_ext[y];
+                if keep {
+                    pts.push(Vector2::new(e.0 as f64, y as f64));
+                    pts.push(Vector2::new(e.1 as f64, y as f64));
                 }
+                sc.row_ext[y] = (usize::MAX, 0);
+            }
+            sc.touched.clear();
+            if !keep {
+                continue;
             }
             let hull = convex_hull(pts);
             if hull.len() < 4 {
@@ -274,42 +277,88 @@ impl ArucoDetector {
     }
 }
 
-/// Integral image (sums of grey levels), `(w + 1) x (h + 1)`.
+/// Buffers of one `detect` call, reused by every threshold window.
+struct Scratch {
+    dark: Vec<bool>,
+    /// Component label per pixel; labels only grow, so a window's pass treats every label from
+    /// an earlier window as unvisited without clearing.
+    label: Vec<u32>,
+    next_label: u32,
+    /// Per image row: (min x, max x) of the component being grown.
+    row_ext: Vec<(usize, usize)>,
+    touched: Vec<usize>,
+    stack: Vec<usize>,
+}
+
+/// Integral image (sums of grey levels), `(w + 1) x (h + 1)`; `u32` holds 255 * 4096 * 4096.
 struct Integral {
     w: usize,
     h: usize,
-    s: Vec<u64>,
+    s: Vec<u32>,
 }
 
 impl Integral {
     fn of(img: &GrayImage) -> Integral {
         let (w, h) = (img.width, img.height);
-        let mut s = vec![0u64; (w + 1) * (h + 1)];
+        let mut s = vec![0u32; (w + 1) * (h + 1)];
         for y in 0..h {
-            let mut row = 0u64;
+            let mut row = 0u32;
+            let src = &img.data[y * w..(y + 1) * w];
+            let (above, below) = s.split_at_mut((y + 1) * (w + 1));
+            let above = &above[y * (w + 1)..];
             for x in 0..w {
-                row += img.at(x, y) as u64;
-                s[(y + 1) * (w + 1) + x + 1] = s[y * (w + 1) + x + 1] + row;
+                row += src[x] as u32;
+                below[x + 1] = above[x + 1] + row;
             }
         }
         Integral { w, h, s }
     }
 
-    fn dark_mask(&self, img: &GrayImage, win: usize, offset: f64) -> Vec<bool> {
+    /// `out[i]` = pixel `i` is more than `offset` grey levels below its `win` x `win` mean
+    /// (integer test: `(pixel + offset) * n < window sum`).
+    fn dark_mask(&self, img: &GrayImage, win: usize, offset: f64, out: &mut [bool]) {
         let (w, h) = (self.w, self.h);
         let r = win / 2;
-        let mut out = vec![false; w * h];
+        let off = offset.max(0.0).round() as u64;
         for y in 0..h {
             let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-            for x in 0..w {
+            let top = &self.s[y0 * (w + 1)..(y0 + 1) * (w + 1)];
+            let bot = &self.s[y1 * (w + 1)..(y1 + 1) * (w + 1)];
+            let rows = (y1 - y0) as u64;
+            let src = &img.data[y * w..(y + 1) * w];
+            let dst = &mut out[y * w..(y + 1) * w];
+            let edge = |x: usize| {
                 let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-                let at = |xx: usize, yy: usize| self.s[yy * (w + 1) + xx];
-                let sum = at(x1, y1) + at(x0, y0) - at(x0, y1) - at(x1, y0);
-                let n = ((x1 - x0) * (y1 - y0)) as f64;
-                out[y * w + x] = (img.at(x, y) as f64) < sum as f64 / n - offset;
+                let sum = bot[x1] as u64 + top[x0] as u64 - top[x1] as u64 - bot[x0] as u64;
+                let n = (x1 - x0) as u64 * rows;
+                (src[x] as u64 + off) * n < sum
+            };
+            if w <= 2 * r + 1 {
+                for (x, d) in dst.iter_mut().enumerate() {
+                    *d = edge(x);
+                }
+                continue;
+            }
+            for x in (0..r).chain(w - r..w) {
+                dst[x] = edge(x);
+            }
+            // interior: the full window, no clamping; window sums fit u32 (wrapping differences
+            // of the integral are exact)
+            let span = 2 * r + 1;
+            let n = (span as u64 * rows) as u32;
+            let off32 = off as u32;
+            let inner = w - 2 * r;
+            let it = bot[span..span + inner]
+                .iter()
+                .zip(&bot[..inner])
+                .zip(top[span..span + inner].iter().zip(&top[..inner]))
+                .zip(src[r..r + inner].iter().zip(dst[r..r + inner].iter_mut()));
+            for (((b1, b0), (t1, t0)), (px, d)) in it {
+                let sum = b1.wrapping_sub(*b0).wrapping_sub(t1.wrapping_sub(*t0));
+                // (255 + offset) * 255^2 < 2^32 (windows are clamped to 255 px): no wrap
+                *d = (*px as u32 + off32).wrapping_mul(n) < sum;
             }
         }
-        out
     }
 }
 
@@ -550,4 +599,45 @@ pub(crate) fn homography_unit_to_quad(q: &[Vector2<f64>; 4], s: f64) -> Option<M
         Vector2::new(0.0, s),
     ];
     super::pose::homography(&src, q)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The integer / interior fast path of the adaptive threshold equals the plain definition
+    /// (pixel < mean of its clamped window - offset) on random images, windows wider than the
+    /// image included.
+    #[test]
+    fn dark_mask_matches_the_plain_definition() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (w, h) in [(37, 23), (8, 9), (64, 48)] {
+            let mut img = GrayImage::new(w, h, 0);
+            for v in img.data.iter_mut() {
+                *v = rng.gen();
+            }
+            let integral = Integral::of(&img);
+            for win in [3usize, 11, 71] {
+                let mut fast = vec![false; w * h];
+                integral.dark_mask(&img, win, 7.0, &mut fast);
+                let r = win / 2;
+                for y in 0..h {
+                    for x in 0..w {
+                        let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+                        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+                        let mut sum = 0u64;
+                        for yy in y0..y1 {
+                            for xx in x0..x1 {
+                                sum += img.at(xx, yy) as u64;
+                            }
+                        }
+                        let mean = sum as f64 / ((x1 - x0) * (y1 - y0)) as f64;
+                        let plain = (img.at(x, y) as f64) < mean - 7.0;
+                        assert_eq!(fast[y * w + x], plain, "{w}x{h} win {win} at ({x}, {y})");
+                    }
+                }
+            }
+        }
+    }
 }

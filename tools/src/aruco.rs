@@ -32,7 +32,7 @@ pub struct Args {
     pub repeat: usize,
 }
 
-fn parse_board(s: &str) -> anyhow::Result<BoardLayout> {
+pub(crate) fn parse_board(s: &str) -> anyhow::Result<BoardLayout> {
     let v: Vec<&str> = s.split(',').collect();
     anyhow::ensure!(
         v.len() == 5,

@@ -6,6 +6,7 @@ mod analyze;
 mod aruco;
 mod audit;
 mod bench;
+mod bench_aruco;
 mod bench_core;
 mod bench_ik;
 mod bench_plant;
@@ -34,6 +35,8 @@ enum Cmd {
     /// Time one planner operation on cloud files; prints one JSON line.
     #[command(subcommand)]
     Bench(bench::BenchCmd),
+    /// ArUco pose accuracy and detection time against distance on rendered images; one JSON line.
+    BenchAruco(bench_aruco::Args),
     /// IK success rate, accuracy and solve-time percentiles; prints one JSON line.
     BenchIk(bench_ik::Args),
     /// ArUco detection and board pose on a camera image; prints one JSON line.
@@ -66,6 +69,7 @@ fn main() -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Bench(c) => bench::run(c),
         Cmd::BenchIk(a) => bench_ik::run(a),
+        Cmd::BenchAruco(a) => bench_aruco::run(a),
         Cmd::Aruco(a) => aruco::run(a),
         Cmd::D435(c) => d435::run(c),
         Cmd::Analyze(a) => analyze::run(a),

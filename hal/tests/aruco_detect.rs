@@ -143,3 +143,44 @@ fn empty_noisy_and_tiny_images_give_no_marker_and_no_panic() {
         Err(hal::aruco::ArucoError::BoardNotSeen)
     );
 }
+
+mod malformed {
+    use hal::aruco::{ArucoDetector, DetectorParams, Dictionary, GrayImage};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// Whatever bytes arrive as an image file or a dictionary, the answer is a value or a
+        /// typed error, never a panic.
+        #[test]
+        fn image_and_dictionary_readers_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..300)) {
+            let mut pgm = b"P5".to_vec();
+            pgm.extend_from_slice(&bytes);
+            let _ = GrayImage::from_pgm(&pgm);
+            let _ = GrayImage::from_png(&bytes);
+            let _ = Dictionary::parse(&String::from_utf8_lossy(&bytes));
+        }
+
+        /// Any image of any size and content: detection returns (ids from the dictionary only).
+        #[test]
+        fn detection_on_arbitrary_images_never_panics(
+            w in 0usize..48, h in 0usize..48, seed in any::<u64>(), bad_len in any::<bool>()
+        ) {
+            let dict = Dictionary::predefined("DICT_4X4_50").unwrap();
+            let det = ArucoDetector::new(dict, DetectorParams { min_side_px: 4.0, ..DetectorParams::default() });
+            let mut img = GrayImage::new(w, h, 0);
+            let mut x = seed | 1;
+            for v in img.data.iter_mut() {
+                x ^= x << 13; x ^= x >> 7; x ^= x << 17;
+                *v = if x % 3 == 0 { 20 } else { 230 };
+            }
+            if bad_len {
+                img.data.truncate(img.data.len() / 2);
+            }
+            for m in det.detect(&img) {
+                prop_assert!(m.id < 50);
+            }
+        }
+    }
+}

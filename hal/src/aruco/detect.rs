@@ -76,10 +76,11 @@ impl ArucoDetector {
         ArucoDetector { dictionary, params }
     }
 
-    /// Every marker of the dictionary in `img`, one per id and place (sorted by id).
+    /// Every marker of the dictionary in `img`, one per id and place (sorted by id); nothing for
+    /// an image smaller than 8 x 8 or whose data is not `width * height` bytes.
     pub fn detect(&self, img: &GrayImage) -> Vec<MarkerCorners> {
         let mut out: Vec<MarkerCorners> = Vec::new();
-        if img.width < 8 || img.height < 8 {
+        if img.width < 8 || img.height < 8 || img.data.len() != img.width * img.height {
             return out;
         }
         let integral = Integral::of(img);

@@ -9,7 +9,7 @@ use super::ArucoError;
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dictionary {
     pub name: String,
-    /// Inner cells per side (4, 5, 6 ...).
+    /// Inner cells per side (3..=7: OpenCV's dictionaries go up to 7x7).
     pub bits: usize,
     /// Bit errors a read code may have and still match (OpenCV's `maxCorrectionBits`).
     pub max_correction: u32,
@@ -79,8 +79,8 @@ impl Dictionary {
                 ("name", Some(v)) => name = Some(v.to_string()),
                 ("bits", Some(v)) => {
                     let b: usize = v.parse().map_err(|_| bad(k + 1, "bits is not a number"))?;
-                    if !(3..=8).contains(&b) {
-                        return Err(bad(k + 1, "bits must be 3..=8"));
+                    if !(3..=7).contains(&b) {
+                        return Err(bad(k + 1, "bits must be 3..=7"));
                     }
                     bits = Some(b);
                 }
@@ -222,5 +222,7 @@ mod tests {
         assert!(Dictionary::parse("bits 4\n1ffff\n").is_err());
         assert!(Dictionary::parse("f\n").is_err());
         assert!(Dictionary::parse("bits 4\n").is_err());
+        assert!(Dictionary::parse("bits 8\nff\n").is_err());
+        assert!(Dictionary::parse("bits 99999999999999999999\nff\n").is_err());
     }
 }

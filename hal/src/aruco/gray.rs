@@ -116,6 +116,8 @@ impl GrayImage {
                 }
                 i += 1;
             }
+            // a comment running to the end of the file leaves `i` one past it
+            i = i.min(bytes.len());
             let s = i;
             while i < bytes.len() && bytes[i].is_ascii_digit() {
                 i += 1;
@@ -131,13 +133,14 @@ impl GrayImage {
             return Err(ArucoError::BadImage("PGM maxval must be 255"));
         }
         let start = i + 1;
-        if bytes.len() < start + w * h {
-            return Err(ArucoError::BadImage("PGM data shorter than width * height"));
-        }
+        let n = w
+            .checked_mul(h)
+            .filter(|n| start.checked_add(*n).is_some_and(|end| end <= bytes.len()))
+            .ok_or(ArucoError::BadImage("PGM data shorter than width * height"))?;
         Ok(GrayImage {
             width: w,
             height: h,
-            data: bytes[start..start + w * h].to_vec(),
+            data: bytes[start..start + n].to_vec(),
         })
     }
 
@@ -146,5 +149,32 @@ impl GrayImage {
         let mut v = format!("P5\n{} {}\n255\n", self.width, self.height).into_bytes();
         v.extend_from_slice(&self.data);
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pgm_round_trips_and_malformed_images_are_errors_not_panics() {
+        let mut img = GrayImage::new(5, 3, 7);
+        img.data[4] = 200;
+        assert_eq!(GrayImage::from_pgm(&img.to_pgm()).unwrap(), img);
+        for bad in [
+            &b"P5"[..],
+            b"P5\n5 3\n255\n\x01\x02",
+            b"P5\n99999999999 99999999999\n255\n\x00",
+            b"P5\n5 3\n65535\n",
+            b"P5\n# comment only",
+        ] {
+            assert!(GrayImage::from_pgm(bad).is_err(), "{bad:?}");
+        }
+        assert!(GrayImage::from_png(b"\x89PNG\r\n\x1a\n garbage").is_err());
+        assert!(GrayImage::from_png(b"").is_err());
+        assert!(GrayImage::from_rgb(2, 2, &[[0, 0, 0]]).is_err());
+        assert_eq!(img.sample(-1.0, 0.0), None);
+        assert_eq!(img.sample(f64::NAN, 0.0), None);
+        assert_eq!(img.sample(4.5, 1.0), None);
     }
 }

@@ -37,11 +37,11 @@ impl BoardLayout {
     }
 
     pub fn count(&self) -> u32 {
-        self.markers_x * self.markers_y
+        self.markers_x.saturating_mul(self.markers_y)
     }
 
     pub fn contains(&self, id: u32) -> bool {
-        id >= self.first_id && id < self.first_id + self.count()
+        id >= self.first_id && id - self.first_id < self.count()
     }
 
     /// Board width and height, m.

@@ -81,7 +81,8 @@ pub fn render_board(
         if lx >= layout.marker_length_m || ly >= layout.marker_length_m {
             return scene.white as f64;
         }
-        let id = layout.first_id + row as u32 * layout.markers_x + col as u32;
+        let k = row as u64 * u64::from(layout.markers_x) + col as u64;
+        let id = (u64::from(layout.first_id) + k).min(u64::from(u32::MAX)) as u32;
         if id as usize >= dict.codes.len() {
             return scene.white as f64;
         }

@@ -440,7 +440,8 @@ pub(crate) fn validate_markers(markers: &[MarkerEntry], v: &mut Validator) {
                     v.range("first_id", b.first_id, 0, 999);
                 });
                 let overlap = markers[..i].iter().filter_map(|o| o.board).any(|o| {
-                    b.first_id < o.first_id + o.count() && o.first_id < b.first_id + b.count()
+                    let end = |l: &hal::aruco::BoardLayout| u64::from(l.first_id) + u64::from(l.count());
+                    u64::from(b.first_id) < end(&o) && u64::from(o.first_id) < end(b)
                 });
                 if overlap {
                     v.fail(
@@ -471,13 +472,13 @@ pub(crate) fn validate_real_boards(
                 "(none)",
                 "hal = \"real\" needs the printed board of every marker (board = { markers_x, markers_y, marker_length_m, separation_m, first_id })",
             ),
-            (Some(b), Some(n)) if b.first_id + b.count() > n => v.fail(
+            (Some(b), Some(n)) if u64::from(b.first_id) + u64::from(b.count()) > u64::from(n) => v.fail(
                 "board.first_id",
                 b.first_id,
                 format!(
                     "ids {}..{} do not all exist in {} ({n} markers)",
                     b.first_id,
-                    b.first_id + b.count(),
+                    u64::from(b.first_id) + u64::from(b.count()),
                     aruco.dictionary
                 ),
             ),

@@ -424,3 +424,28 @@ board = { markers_x = 1, markers_y = 1, marker_length_m = 0.0, separation_m = 0.
     assert!(keys.contains(&"markers[1].board.marker_length_m"), "{s}");
     assert!(keys.contains(&"camera.aruco.dictionary"), "{s}");
 }
+
+#[test]
+fn absurd_board_numbers_are_rule_violations_not_overflows() {
+    let src = r#"
+hal = "real"
+clock = "real"
+[pools]
+frame_capacity_points = 921600
+[[markers]]
+id = 1
+plant = "p1"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 4294967295, markers_y = 4294967295, marker_length_m = 0.03, separation_m = 0.0, first_id = 4294967295 }
+[[markers]]
+id = 2
+plant = "p2"
+t_m_p = { xyz_m = [0.0, 0.1, -0.2] }
+board = { markers_x = 1, markers_y = 1, marker_length_m = 0.03, separation_m = 0.0, first_id = 4294967295 }
+"#;
+    let e = err_of(src);
+    let keys = e.keys();
+    assert!(keys.contains(&"markers[0].board.markers_x"), "{e}");
+    assert!(keys.contains(&"markers[0].board.first_id"), "{e}");
+    assert!(keys.contains(&"markers[1].board.first_id"), "{e}");
+}

@@ -12,7 +12,7 @@ use crate::rig::{counter_pairs, CounterSource, Rig, RigError};
 use hal::aruco::{ArucoMarkerDetector, ArucoStreamConfig};
 use hal::d435::convert::DepthToCloud;
 use hal::d435::v4l2::V4l2Stream;
-use hal::d435::{ColorHub, D435Camera, D435Counters, D435Options};
+use hal::d435::{ColorHub, D435Camera, D435Counters, D435Options, FrameStream};
 use hal::tm::Tm5Driver;
 use hal::ugv::{CannelloniUdp, SocketCan, UgvLink, UgvLinkConfig};
 use hal::Clock;
@@ -20,37 +20,40 @@ use std::sync::Arc;
 use std::time::Duration;
 
 /// The opened D435: the camera (depth + newest colour -> cloud), its colour hub and counters.
-pub struct OpenedD435 {
-    pub camera: D435Camera<V4l2Stream>,
+pub struct OpenedD435<S: FrameStream> {
+    pub camera: D435Camera<S>,
     pub hub: Arc<ColorHub>,
     pub counters: Arc<D435Counters>,
 }
 
 /// Opens the D435's colour and depth nodes of `[camera]` / `[camera.d435]` and starts the
 /// colour thread (also `phenotool d435 snap`).
-pub fn open_d435(cfg: &Config, clock: Arc<dyn Clock>) -> Result<OpenedD435, RigError> {
+pub fn open_d435(cfg: &Config, clock: Arc<dyn Clock>) -> Result<OpenedD435<V4l2Stream>, RigError> {
+    let cam = &cfg.camera;
+    let d = &cam.d435;
+    let camera_err = |e: hal::d435::StreamError| RigError::Camera(e.to_string());
+    let (ci, di) = (cam.intrinsics, d.depth_intrinsics);
+    let color = V4l2Stream::open(&d.color_device, *b"YUYV", ci.width, ci.height, cam.fps)
+        .map_err(camera_err)?;
+    let depth = V4l2Stream::open(&d.depth_device, *b"Z16 ", di.width, di.height, cam.fps)
+        .map_err(camera_err)?;
+    d435_on(cfg, clock, color, depth)
+}
+
+/// The D435 path of `[camera]` / `[camera.d435]` on any two streams (colour YUYV, depth Z16):
+/// V4L2 on the robot, scripted frames in tests.
+pub fn d435_on<C: FrameStream + 'static, S: FrameStream>(
+    cfg: &Config,
+    clock: Arc<dyn Clock>,
+    color: C,
+    depth: S,
+) -> Result<OpenedD435<S>, RigError> {
     let cam = &cfg.camera;
     let d = &cam.d435;
     let color_intr = cam.intrinsics.to_hal();
     let depth_intr = d.depth_intrinsics.to_hal();
     let frame_timeout = Duration::from_millis(u64::from(d.frame_timeout_ms));
     let camera_err = |e: hal::d435::StreamError| RigError::Camera(e.to_string());
-    let color = V4l2Stream::open(
-        &d.color_device,
-        *b"YUYV",
-        color_intr.width,
-        color_intr.height,
-        cam.fps,
-    )
-    .map_err(camera_err)?;
-    let depth = V4l2Stream::open(
-        &d.depth_device,
-        *b"Z16 ",
-        depth_intr.width,
-        depth_intr.height,
-        cam.fps,
-    )
-    .map_err(camera_err)?;
     let counters = Arc::new(D435Counters::default());
     let hub = Arc::new(
         ColorHub::start(
@@ -89,13 +92,23 @@ pub fn open_d435(cfg: &Config, clock: Arc<dyn Clock>) -> Result<OpenedD435, RigE
 
 /// Opens the camera, starts the ArUco thread and the arm and UGV drivers.
 pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
+    let d435 = open_d435(cfg, clock.clone())?;
+    real_rig_on(cfg, clock, d435)
+}
+
+/// [`real_rig`] around an opened camera (tests pass scripted streams; the drivers are real).
+pub fn real_rig_on<S: FrameStream + 'static>(
+    cfg: &Config,
+    clock: Arc<dyn Clock>,
+    d435: OpenedD435<S>,
+) -> Result<Rig, RigError> {
     let cam = &cfg.camera;
     let frame_timeout = Duration::from_millis(u64::from(cam.d435.frame_timeout_ms));
     let OpenedD435 {
         camera,
         hub,
         counters: d435_counters,
-    } = open_d435(cfg, clock.clone())?;
+    } = d435;
     let detector = ArucoMarkerDetector::start(
         hub.source(frame_timeout),
         ArucoStreamConfig {

@@ -22,7 +22,7 @@ use crate::report::{
     write_report, AccuracySummary, ReportContext, ReportError, ReportFiles, RunReport,
     TimingReport, Truth,
 };
-use crate::rig::{sim_rig, PlantTruthSummary, RigError};
+use crate::rig::{sim_rig, PlantTruthSummary, Rig, RigError};
 use crate::rt_loop::RtLoop;
 use crate::setup;
 use crate::telemetry::Telemetry;
@@ -68,7 +68,13 @@ pub struct RunRequest {
     pub loopback_faults: LoopbackFaults,
     /// Camera faults (HIL scenario 8).
     pub camera_faults: CameraFaults,
+    /// Builds the rig instead of `cfg.hal`'s (tests: the `hal = "real"` rig on scripted camera
+    /// streams and mock peers).
+    pub rig_factory: Option<RigFactory>,
 }
+
+/// See [`RunRequest::rig_factory`].
+pub type RigFactory = Box<dyn FnOnce(&Config, Arc<dyn Clock>) -> Result<Rig, RigError> + Send>;
 
 impl RunRequest {
     pub fn new(cfg: Config, out_dir: impl Into<PathBuf>) -> Self {
@@ -78,6 +84,7 @@ impl RunRequest {
             rt_hook: None,
             loopback_faults: LoopbackFaults::default(),
             camera_faults: CameraFaults::default(),
+            rig_factory: None,
         }
     }
 }
@@ -179,17 +186,21 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     } else {
         Arc::new(RealClock::new())
     };
-    let mut rig = match cfg.hal {
-        HalKind::Sim => {
-            let max = if cfg.mission.max_plants > 0 {
-                cfg.mission.max_plants as usize
-            } else {
-                usize::MAX
-            };
-            sim_rig(&setup::hal_sim_config(&cfg), cfg.sim.seed, max)?
+    let mut rig = if let Some(factory) = req.rig_factory {
+        factory(&cfg, clock.clone())?
+    } else {
+        match cfg.hal {
+            HalKind::Sim => {
+                let max = if cfg.mission.max_plants > 0 {
+                    cfg.mission.max_plants as usize
+                } else {
+                    usize::MAX
+                };
+                sim_rig(&setup::hal_sim_config(&cfg), cfg.sim.seed, max)?
+            }
+            HalKind::Real => real_rig(&cfg, clock.clone())?,
+            HalKind::Loopback => loopback_rig(&cfg, clock.clone(), req.loopback_faults)?,
         }
-        HalKind::Real => real_rig(&cfg, clock.clone())?,
-        HalKind::Loopback => loopback_rig(&cfg, clock.clone(), req.loopback_faults)?,
     };
     let t_f_c = rig.t_f_c;
     let params = setup::mission_params(&cfg, rig.registry.clone(), t_f_c);

@@ -40,3 +40,161 @@ fn a_missing_d435_refuses_the_run_before_any_driver_connects() {
         "the arm driver must not connect when the camera is missing"
     );
 }
+
+/// Frames played forever at a fixed period (a camera looking at a still scene).
+struct Still {
+    frame: Vec<u8>,
+    period: Duration,
+}
+
+impl hal::d435::FrameStream for Still {
+    fn describe(&self) -> String {
+        "still scene".into()
+    }
+    fn frame_bytes(&self) -> usize {
+        self.frame.len()
+    }
+    fn next(&mut self, _t: Duration, out: &mut [u8]) -> Result<(), hal::d435::StreamError> {
+        std::thread::sleep(self.period);
+        out.copy_from_slice(&self.frame);
+        Ok(())
+    }
+}
+
+/// The production `hal = "real"` rig (`real_rig_on`: the D435 path, the ArUco thread, the TM5-900
+/// driver, the UGV link over cannelloni) against the hil_tests mock peers on 127.0.0.1 and a
+/// camera that sees a still scene: the registered board 0.4 m ahead in the colour stream and a
+/// grey wall in the depth stream. The mission drives, stops at the board, sweeps, averages the
+/// ArUco thread's poses, relocates and ends the row with the plant's status recorded (~25 s of
+/// real time). Stage 1 captures are not reached here (the still board puts the plant sideways);
+/// the depth path is covered in `hal/tests/d435_streams.rs`.
+#[test]
+fn the_real_rig_runs_a_mission_against_mock_peers_and_a_still_camera() {
+    use hal::aruco::render::{render_board, Scene};
+    use hil_tests::{FaultPlan, MockTm, MockTmConfig, MockUgv, MockUgvConfig};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use rt::config::CanTransportKind;
+    use rt::flightlog::{FlightLogReader, Record};
+
+    let path = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/tm5-900-real.toml"
+    ));
+    let mut cfg = load(path).unwrap();
+    let q0 = cfg.safety.travel_pose_deg;
+    let tm = MockTm::spawn(
+        MockTmConfig {
+            q0_deg: q0,
+            ..Default::default()
+        },
+        FaultPlan::default(),
+    )
+    .unwrap();
+    let ugv = MockUgv::spawn(MockUgvConfig::default(), FaultPlan::default()).unwrap();
+    cfg.tm.modbus_addr = tm.modbus_addr;
+    cfg.tm.listen_node_addr = tm.listen_addr;
+    cfg.can.transport = CanTransportKind::Cannelloni;
+    cfg.can.cannelloni_local = "127.0.0.1:0".parse().unwrap();
+    cfg.can.cannelloni_remote = ugv.addr.unwrap();
+    cfg.executor.rt.sched_fifo = false;
+    cfg.executor.rt.mlockall = false;
+    cfg.executor.rt.rt_cpus = vec![];
+    cfg.executor.rt.other_cpus = vec![];
+    cfg.mission.max_plants = 1;
+    cfg.mission.max_duration_s = 60;
+    cfg.mission.row_length_m = 0.6;
+    // a small camera keeps rendering and conversion quick
+    cfg.camera.intrinsics.width = 424;
+    cfg.camera.intrinsics.height = 240;
+    cfg.camera.intrinsics.fx = 206.3;
+    cfg.camera.intrinsics.fy = 205.6;
+    cfg.camera.intrinsics.cx = 211.9;
+    cfg.camera.intrinsics.cy = 119.8;
+    cfg.camera.intrinsics.distortion = [0.0; 5];
+    cfg.camera.d435.depth_intrinsics.width = 212;
+    cfg.camera.d435.depth_intrinsics.height = 120;
+    cfg.camera.d435.depth_intrinsics.fx = 105.0;
+    cfg.camera.d435.depth_intrinsics.fy = 105.0;
+    cfg.camera.d435.depth_intrinsics.cx = 106.0;
+    cfg.camera.d435.depth_intrinsics.cy = 60.0;
+    let board = cfg.markers[0].board.unwrap();
+    let dict = cfg.camera.aruco.detector().unwrap().dictionary;
+    let t_c_m = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, 0.4),
+        UnitQuaternion::from_euler_angles(std::f64::consts::PI + 0.2, 0.1, 0.0),
+    );
+    let grey = render_board(
+        &dict,
+        &board,
+        &cfg.camera.intrinsics.to_hal(),
+        &t_c_m,
+        &Scene::default(),
+    );
+    let yuyv: Vec<u8> = grey.data.iter().flat_map(|&g| [g, 128]).collect();
+    let wall_mm = 600u16.to_le_bytes();
+    let z16: Vec<u8> = (0..212 * 120).flat_map(|_| wall_mm).collect();
+
+    let dir = common::out_dir("real-rig-still");
+    let mut req = RunRequest::new(cfg, dir);
+    req.rig_factory = Some(Box::new(move |cfg, clock| {
+        let colour = Still {
+            frame: yuyv,
+            period: Duration::from_millis(33),
+        };
+        let depth = Still {
+            frame: z16,
+            period: Duration::from_millis(33),
+        };
+        let d435 = rt::real_rig::d435_on(cfg, clock.clone(), colour, depth)?;
+        let mut rig = rt::real_rig::real_rig_on(cfg, clock, d435)?;
+        rig.guards.push(Box::new((tm, ugv)));
+        Ok(rig)
+    }));
+    let res = run(req, Box::new(|l: &str| eprintln!("{l}"))).expect("the mission runs to its end");
+    let all = FlightLogReader::read_all(&res.log_path).unwrap();
+    assert!(all.errors.is_empty(), "{:?}", all.errors);
+    let last = |driver: &str, name: &str| -> u64 {
+        all.records
+            .iter()
+            .filter_map(|r| match r {
+                Record::DriverCounters(d) if d.driver == driver => {
+                    d.counters.iter().find(|c| c.0 == name).map(|c| c.1)
+                }
+                _ => None,
+            })
+            .next_back()
+            .unwrap_or(0)
+    };
+    eprintln!(
+        "aruco frames {} with boards {}, d435 colour {} depth {}, plants {:?}",
+        last("aruco", "frames"),
+        last("aruco", "frames_with_boards"),
+        last("d435", "color_frames"),
+        last("d435", "depth_frames"),
+        res.records
+            .iter()
+            .map(|r| format!("{:?}", r.status))
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        last("d435", "color_frames") > 0,
+        "colour frames reached the hub"
+    );
+    assert!(
+        last("aruco", "frames_with_boards") > 0,
+        "the board was decoded and posed"
+    );
+    // one plant, localised from the ArUco thread's poses (not `no_marker` / `not_seen`); with a
+    // still camera the board's frame turns with the arm, so the plant lies sideways and its
+    // head-on views are out of reach: that is recorded as the plant's status and the row ends
+    assert_eq!(res.records.len(), 1);
+    let status = format!("{:?}", res.records[0].status);
+    assert!(
+        !status.contains("NoMarker") && !status.contains("NotSeen"),
+        "{status}"
+    );
+    assert!(
+        all.records.iter().any(|r| matches!(r, Record::Summary(_))),
+        "the flight log closed normally"
+    );
+}

@@ -49,6 +49,18 @@ pub trait FrameStream: Send {
     fn next(&mut self, timeout: Duration, out: &mut [u8]) -> Result<(), StreamError>;
 }
 
+impl<T: FrameStream + ?Sized> FrameStream for Box<T> {
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+    fn frame_bytes(&self) -> usize {
+        (**self).frame_bytes()
+    }
+    fn next(&mut self, timeout: Duration, out: &mut [u8]) -> Result<(), StreamError> {
+        (**self).next(timeout, out)
+    }
+}
+
 /// Counters of the camera and its colour thread.
 #[derive(Debug, Default)]
 pub struct D435Counters {

@@ -143,6 +143,14 @@ impl FrameStream for Script {
     }
 }
 
+/// 100 ms frame timeout, colour at most 200 ms older than depth.
+fn opts() -> D435Options {
+    D435Options {
+        frame_timeout: Duration::from_millis(100),
+        max_color_lag: Duration::from_millis(200),
+    }
+}
+
 fn wait_for<F: FnMut() -> bool>(mut f: F) {
     let t = Instant::now();
     while !f() {
@@ -187,11 +195,7 @@ fn the_camera_pairs_depth_with_recent_colour_and_types_every_failure() {
         period: Duration::ZERO,
     };
     let conv = DepthToCloud::new(d, c, Isometry3::identity(), 0.001, [0.1, 3.0]);
-    let opts = D435Options {
-        frame_timeout: Duration::from_millis(100),
-        max_color_lag: Duration::from_millis(200),
-    };
-    let mut cam = D435Camera::new(depth, hub.clone(), conv, clock.clone(), opts).unwrap();
+    let mut cam = D435Camera::new(depth, hub.clone(), conv, clock.clone(), opts()).unwrap();
     let mut pts = vec![Point3::origin(); 32 * 24];
     let mut cols = vec![[0u8; 3]; 32 * 24];
     let m = cam.capture(clock.now(), &mut pts, &mut cols).unwrap();
@@ -227,12 +231,8 @@ fn the_camera_pairs_depth_with_recent_colour_and_types_every_failure() {
         period: Duration::ZERO,
     };
     let conv = DepthToCloud::new(d, c, Isometry3::identity(), 0.001, [0.1, 3.0]);
-    let opts = D435Options {
-        frame_timeout: Duration::from_millis(100),
-        max_color_lag: Duration::from_millis(200),
-    };
     assert!(matches!(
-        D435Camera::new(wrong, hub, conv, clock, opts),
+        D435Camera::new(wrong, hub, conv, clock, opts()),
         Err(StreamError::Open(_))
     ));
 }
@@ -264,11 +264,7 @@ fn without_colour_a_capture_fails_and_a_dead_colour_stream_is_not_connected() {
         period: Duration::ZERO,
     };
     let conv = DepthToCloud::new(d, d, Isometry3::identity(), 0.001, [0.1, 3.0]);
-    let opts = D435Options {
-        frame_timeout: Duration::from_millis(100),
-        max_color_lag: Duration::from_millis(200),
-    };
-    let mut cam = D435Camera::new(depth, hub.clone(), conv, clock.clone(), opts).unwrap();
+    let mut cam = D435Camera::new(depth, hub.clone(), conv, clock.clone(), opts()).unwrap();
     let mut pts = vec![Point3::origin(); 16 * 12];
     assert_eq!(
         cam.capture(clock.now(), &mut pts, &mut []),

@@ -12,7 +12,7 @@
 use super::{estimate_board_pose, ArucoDetector, BoardLayout, GrayImage};
 use crate::traits::{DeviceError, MarkerDetector};
 use crate::types::{Intrinsics, MarkerDetection};
-use crate::ugv::latest::{latest, LatestReader, LatestWriter};
+use crate::ugv::latest::{latest, AliveGuard, LatestReader, LatestWriter};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -129,14 +129,6 @@ pub struct ArucoMarkerDetector {
     thread: Option<JoinHandle<()>>,
     last_seq: u64,
     max_frame_age: Duration,
-}
-
-struct AliveGuard(Arc<AtomicBool>);
-
-impl Drop for AliveGuard {
-    fn drop(&mut self) {
-        self.0.store(false, Ordering::Release);
-    }
 }
 
 impl ArucoMarkerDetector {

@@ -8,7 +8,18 @@
 
 use crossbeam::queue::ArrayQueue;
 use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+
+/// Owned by an I/O thread: its drop — however the thread ends, an unwinding panic included —
+/// clears the flag the driver's `io_alive()` reads (the UGV link, the ArUco thread).
+pub(crate) struct AliveGuard(pub(crate) Arc<AtomicBool>);
+
+impl Drop for AliveGuard {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::Release);
+    }
+}
 
 /// Writing half (I/O thread).
 #[derive(Debug)]

@@ -17,7 +17,7 @@
 //! the last 0x111.
 
 use super::agilex::{self, AgxMessage, Motion, Odometry, SystemState, VehicleStateCode};
-use super::latest::{latest, LatestReader, LatestWriter};
+use super::latest::{latest, AliveGuard, LatestReader, LatestWriter};
 use super::transport::{CanTransport, TransportError};
 use crate::clock::Clock;
 use crate::traits::{DeviceError, Ugv};
@@ -265,15 +265,6 @@ impl UgvLink {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
-    }
-}
-
-/// Owned by the I/O thread; its drop marks the link dead (see [`UgvLink::io_alive`]).
-struct AliveGuard(Arc<AtomicBool>);
-
-impl Drop for AliveGuard {
-    fn drop(&mut self) {
-        self.0.store(false, Ordering::Release);
     }
 }
 

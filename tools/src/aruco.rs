@@ -3,10 +3,11 @@
 //! `[camera.aruco]`); prints one JSON line. With `--board` that board's pose is estimated,
 //! otherwise every registered board's (`[[markers]] board`) that is in view. For bench checks
 //! of printed boards with the robot's camera before a row, and as the detector's timing
-//! benchmark (`--repeat`: median and max over repeated detections of the same image).
+//! benchmark (`--repeat`: median and max over repeated detections of the same image with the buffers
+//! kept, as the ArUco thread runs it, beside the median with fresh buffers per call).
 
 use anyhow::Context;
-use hal::aruco::{estimate_board_pose, BoardLayout, GrayImage};
+use hal::aruco::{estimate_board_pose, BoardLayout, DetectorScratch, GrayImage};
 use hal::types::Intrinsics;
 use serde_json::json;
 use std::path::PathBuf;
@@ -74,14 +75,26 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             })
             .collect(),
     };
+    // The ArUco thread's way (one scratch kept across frames) against the baseline of fresh
+    // buffers per call, interleaved so both see the same machine load.
     let mut times_us = Vec::with_capacity(a.repeat.max(1));
+    let mut fresh_us = Vec::with_capacity(a.repeat.max(1));
+    let mut scratch = DetectorScratch::default();
     let mut found = Vec::new();
     for _ in 0..a.repeat.max(1) {
         let t0 = Instant::now();
-        found = det.detect(&img);
+        found = det.detect_with(&img, &mut scratch);
         times_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        let t0 = Instant::now();
+        let again = det.detect(&img);
+        fresh_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        anyhow::ensure!(
+            again.len() == found.len(),
+            "fresh and reused buffers disagree"
+        );
     }
     times_us.sort_by(|x, y| x.total_cmp(y));
+    fresh_us.sort_by(|x, y| x.total_cmp(y));
     let c = &cfg.camera.intrinsics;
     let (sx, sy) = (
         img.width as f64 / c.width as f64,
@@ -130,6 +143,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "repeat": times_us.len(),
             "detect_median_us": times_us[times_us.len() / 2],
             "detect_max_us": times_us[times_us.len() - 1],
+            "detect_fresh_buffers_median_us": fresh_us[fresh_us.len() / 2],
         })
     );
     Ok(())

@@ -77,21 +77,28 @@ impl ArucoDetector {
     }
 
     /// Every marker of the dictionary in `img`, one per id and place (sorted by id); nothing for
-    /// an image smaller than 8 x 8 or whose data is not `width * height` bytes.
+    /// an image smaller than 8 x 8 or whose data is not `width * height` bytes. Makes its
+    /// image-sized buffers (~11 bytes per pixel) on every call; a caller that detects on a
+    /// stream keeps a [`DetectorScratch`] and calls [`Self::detect_with`].
     pub fn detect(&self, img: &GrayImage) -> Vec<MarkerCorners> {
+        self.detect_with(img, &mut DetectorScratch::default())
+    }
+
+    /// [`Self::detect`] with the image-sized buffers (integral image, threshold mask, component
+    /// labels, row extents) taken from `scratch` and kept there for the next frame: no buffer
+    /// is made again while the image size stays the same. Gives exactly what `detect` gives.
+    pub fn detect_with(
+        &self,
+        img: &GrayImage,
+        scratch: &mut DetectorScratch,
+    ) -> Vec<MarkerCorners> {
         let mut out: Vec<MarkerCorners> = Vec::new();
         if img.width < 8 || img.height < 8 || img.data.len() != img.width * img.height {
             return out;
         }
-        let integral = Integral::of(img);
-        let mut scratch = Scratch {
-            dark: vec![false; img.width * img.height],
-            label: vec![0; img.width * img.height],
-            next_label: 1,
-            row_ext: vec![(usize::MAX, 0); img.height],
-            touched: Vec::new(),
-            stack: Vec::new(),
-        };
+        let windows = self.params.window_px.len().max(1);
+        scratch.prepare(img, windows);
+        let (integral, scratch) = (&scratch.integral, &mut scratch.scan);
         for &win in &self.params.window_px {
             integral.dark_mask(
                 img,
@@ -99,7 +106,7 @@ impl ArucoDetector {
                 self.params.threshold_offset,
                 &mut scratch.dark,
             );
-            for quad in self.quads(img, &mut scratch) {
+            for quad in self.quads(img, scratch) {
                 let Some(refined) = refine_corners(img, &quad) else {
                     continue;
                 };
@@ -279,10 +286,52 @@ impl ArucoDetector {
 }
 
 /// Buffers of one `detect` call, reused by every threshold window.
+/// Image-sized working buffers of [`ArucoDetector::detect_with`], kept between frames (the
+/// ArUco thread holds one): made or resized only when the image size changes.
+#[derive(Debug, Default)]
+pub struct DetectorScratch {
+    integral: Integral,
+    scan: Scratch,
+    /// Times the buffers were (re)made for a new image size.
+    resizes: u64,
+}
+
+impl DetectorScratch {
+    /// Times the buffers were made for a new image size (1 on a stream of one size).
+    pub fn resizes(&self) -> u64 {
+        self.resizes
+    }
+
+    /// Fits the buffers to `img` and fills its integral image; labels are cleared only when the
+    /// next `windows` passes could run `next_label` past `u32::MAX` (each pass uses at most one
+    /// label per pixel), so a stream reuses them for ~1000 frames of worst-case images between
+    /// clears and practically forever on real ones.
+    fn prepare(&mut self, img: &GrayImage, windows: usize) {
+        let n = img.width * img.height;
+        let sc = &mut self.scan;
+        if sc.dark.len() != n || sc.row_ext.len() != img.height {
+            self.resizes += 1;
+            sc.dark = vec![false; n];
+            sc.label = vec![0; n];
+            sc.next_label = 1;
+            sc.row_ext = vec![(usize::MAX, 0); img.height];
+        }
+        let need = (windows as u64).saturating_mul(n as u64);
+        if u64::from(u32::MAX - sc.next_label) < need {
+            sc.label.fill(0);
+            sc.next_label = 1;
+        }
+        sc.touched.clear();
+        sc.stack.clear();
+        self.integral.fill(img);
+    }
+}
+
+#[derive(Debug, Default)]
 struct Scratch {
     dark: Vec<bool>,
     /// Component label per pixel; labels only grow, so a window's pass treats every label from
-    /// an earlier window as unvisited without clearing.
+    /// an earlier window (or frame) as unvisited without clearing.
     label: Vec<u32>,
     next_label: u32,
     /// Per image row: (min x, max x) of the component being grown.
@@ -292,6 +341,7 @@ struct Scratch {
 }
 
 /// Integral image (sums of grey levels), `(w + 1) x (h + 1)`; `u32` holds 255 * 4096 * 4096.
+#[derive(Debug, Default)]
 struct Integral {
     w: usize,
     h: usize,
@@ -299,20 +349,34 @@ struct Integral {
 }
 
 impl Integral {
+    #[cfg(test)]
     fn of(img: &GrayImage) -> Integral {
+        let mut i = Integral::default();
+        i.fill(img);
+        i
+    }
+
+    /// The integral image of `img`, in the buffer already held when its size fits.
+    fn fill(&mut self, img: &GrayImage) {
         let (w, h) = (img.width, img.height);
-        let mut s = vec![0u32; (w + 1) * (h + 1)];
+        let len = (w + 1) * (h + 1);
+        if self.s.len() != len {
+            self.s = vec![0u32; len];
+        }
+        (self.w, self.h) = (w, h);
+        let s = &mut self.s;
+        s[..w + 1].fill(0);
         for y in 0..h {
             let mut row = 0u32;
             let src = &img.data[y * w..(y + 1) * w];
             let (above, below) = s.split_at_mut((y + 1) * (w + 1));
             let above = &above[y * (w + 1)..];
+            below[0] = 0;
             for x in 0..w {
                 row += src[x] as u32;
                 below[x + 1] = above[x + 1] + row;
             }
         }
-        Integral { w, h, s }
     }
 
     /// `out[i]` = pixel `i` is more than `offset` grey levels below its `win` x `win` mean
@@ -606,6 +670,94 @@ pub(crate) fn homography_unit_to_quad(q: &[Vector2<f64>; 4], s: f64) -> Option<M
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    fn board_views() -> Vec<GrayImage> {
+        use crate::aruco::pose::BoardLayout;
+        use crate::aruco::render::{render_board, Scene};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let dict = Dictionary::predefined("DICT_4X4_50").unwrap();
+        let layout = BoardLayout {
+            markers_x: 3,
+            markers_y: 2,
+            marker_length_m: 0.03,
+            separation_m: 0.006,
+            first_id: 0,
+        };
+        let mut views = Vec::new();
+        for (k, (w, h)) in [(640u32, 360u32), (640, 360), (320, 240), (640, 360)]
+            .into_iter()
+            .enumerate()
+        {
+            let intr = crate::types::Intrinsics {
+                width: w,
+                height: h,
+                fx: 307.0,
+                fy: 307.0,
+                cx: w as f64 / 2.0,
+                cy: h as f64 / 2.0,
+                distortion: [0.0; 5],
+            };
+            let face = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+            let t = Isometry3::from_parts(
+                Translation3::new(0.01 * k as f64, -0.005, 0.3 + 0.05 * k as f64),
+                UnitQuaternion::from_euler_angles(0.2 * k as f64, -0.15, 0.3) * face,
+            );
+            let scene = Scene {
+                seed: k as u64 + 1,
+                ..Scene::default()
+            };
+            views.push(render_board(&dict, &layout, &intr, &t, &scene));
+        }
+        views
+    }
+
+    fn same(a: &[MarkerCorners], b: &[MarkerCorners]) -> bool {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| {
+                x.id == y.id && x.bit_errors == y.bit_errors && x.corners_px == y.corners_px
+            })
+    }
+
+    /// One scratch carried across frames of changing size gives exactly what a fresh `detect`
+    /// gives, and makes its buffers only when the size changes.
+    #[test]
+    fn a_reused_scratch_detects_what_a_fresh_one_does() {
+        let det = ArucoDetector::new(
+            Dictionary::predefined("DICT_4X4_50").unwrap(),
+            DetectorParams::default(),
+        );
+        let mut scratch = DetectorScratch::default();
+        for (k, img) in board_views().iter().enumerate() {
+            let fresh = det.detect(img);
+            assert_eq!(fresh.len(), 6, "view {k}: every marker of the board");
+            let reused = det.detect_with(img, &mut scratch);
+            assert!(same(&fresh, &reused), "view {k}: {fresh:?} vs {reused:?}");
+            // twice on the same frame: the second pass sees the first one's labels
+            let again = det.detect_with(img, &mut scratch);
+            assert!(same(&fresh, &again), "view {k} again");
+        }
+        // sizes 640x360, 640x360, 320x240, 640x360: made three times
+        assert_eq!(scratch.resizes(), 3);
+    }
+
+    /// Near the end of the label range the labels are cleared before the frame, not wrapped
+    /// (a wrapped label would read as "visited" and hide components).
+    #[test]
+    fn labels_are_cleared_before_they_could_wrap() {
+        let det = ArucoDetector::new(
+            Dictionary::predefined("DICT_4X4_50").unwrap(),
+            DetectorParams::default(),
+        );
+        let views = board_views();
+        let fresh = det.detect(&views[0]);
+        let mut scratch = DetectorScratch::default();
+        det.detect_with(&views[0], &mut scratch);
+        let n = (views[0].width * views[0].height) as u32;
+        scratch.scan.next_label = u32::MAX - n; // fewer than 3 windows x n labels left
+        let got = det.detect_with(&views[0], &mut scratch);
+        assert!(same(&fresh, &got), "{fresh:?} vs {got:?}");
+        assert!(scratch.scan.next_label < n * 3, "labels restarted from 1");
+    }
 
     /// The integer / interior fast path of the adaptive threshold equals the plain definition
     /// (pixel < mean of its clamped window - offset) on random images, windows wider than the

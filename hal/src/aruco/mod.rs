@@ -12,7 +12,7 @@ pub mod pose;
 pub mod render;
 pub mod stream;
 
-pub use detect::{ArucoDetector, DetectorParams, MarkerCorners};
+pub use detect::{ArucoDetector, DetectorParams, DetectorScratch, MarkerCorners};
 pub use dictionary::{CodeMatch, Dictionary};
 pub use gray::GrayImage;
 pub use pose::{estimate_board_pose, BoardLayout, BoardPose};

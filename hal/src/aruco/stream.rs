@@ -9,7 +9,7 @@
 //! has ended (the source closed or failed for good) `detect` says `NotConnected`. Everything
 //! rejected or missed is counted in [`ArucoCounters`].
 
-use super::{estimate_board_pose, ArucoDetector, BoardLayout, GrayImage};
+use super::{estimate_board_pose, ArucoDetector, BoardLayout, DetectorScratch, GrayImage};
 use crate::traits::{DeviceError, MarkerDetector};
 use crate::types::{Intrinsics, MarkerDetection};
 use crate::ugv::latest::{latest, AliveGuard, LatestReader, LatestWriter};
@@ -226,6 +226,7 @@ fn run<S: ColorSource>(
 ) {
     let intr = source.intrinsics();
     let mut img = GrayImage::new(intr.width as usize, intr.height as usize, 0);
+    let mut scratch = DetectorScratch::default();
     let mut seq = 0u64;
     let mut lost_in_a_row = 0u32;
     let mut last_detected: Option<Duration> = None;
@@ -256,7 +257,7 @@ fn run<S: ColorSource>(
         }
         last_detected = Some(stamp);
         let t0 = Instant::now();
-        let found = cfg.detector.detect(&img);
+        let found = cfg.detector.detect_with(&img, &mut scratch);
         let mut f = FrameDetections {
             seq: seq + 1,
             stamp,

@@ -1,10 +1,11 @@
 //! The D435 backend above the device (`hal::d435`): Z16 + YUYV frames to a coloured cloud in
 //! the colour frame, the camera over scripted streams (timeouts, corrupt frames, no colour, a
-//! closed stream), the colour stream feeding the ArUco thread, and opening a missing device.
+//! closed stream, a panicking colour thread), the colour stream feeding the ArUco thread, and opening a missing device.
 
 use hal::aruco::render::{render_board, Scene};
 use hal::aruco::{
-    ArucoDetector, ArucoMarkerDetector, ArucoStreamConfig, BoardLayout, DetectorParams, Dictionary,
+    ArucoDetector, ArucoMarkerDetector, ArucoStreamConfig, BoardLayout, ColorSource,
+    DetectorParams, Dictionary,
 };
 use hal::d435::convert::{rgb_to_yuyv, yuyv_rgb, DepthToCloud};
 use hal::d435::v4l2::V4l2Stream;
@@ -333,6 +334,85 @@ fn the_colour_stream_feeds_the_aruco_thread() {
     assert_eq!(out[0].id, 5);
     let e_mm = (out[0].t_c_m.translation.vector - t.translation.vector).norm() * 1e3;
     assert!(e_mm < 1.0, "{e_mm:.3} mm");
+}
+
+/// A colour stream that gives `frames` frames, then panics inside `next` (a driver bug).
+struct PanicsAfter {
+    bytes: usize,
+    frames: usize,
+}
+
+impl FrameStream for PanicsAfter {
+    fn describe(&self) -> String {
+        "panicking colour stream".into()
+    }
+    fn frame_bytes(&self) -> usize {
+        self.bytes
+    }
+    fn next(&mut self, _timeout: Duration, out: &mut [u8]) -> Result<(), StreamError> {
+        std::thread::sleep(Duration::from_millis(10));
+        assert!(self.frames > 0, "colour stream test panic (expected)");
+        self.frames -= 1;
+        out.fill(100);
+        Ok(())
+    }
+}
+
+/// A panic on the colour thread ends the stream as a close does: the ArUco side's source
+/// wakes with `Closed` (well before its 10 s timeout) and the camera reports `NotConnected`,
+/// not "no recent colour frame" forever.
+#[test]
+fn a_panicking_colour_thread_reads_as_a_closed_stream() {
+    let d = intr(16, 12, 15.0);
+    let clock: Arc<dyn Clock> = Arc::new(RealClock::new());
+    let hub = Arc::new(
+        ColorHub::start(
+            PanicsAfter {
+                bytes: 2 * 16 * 12,
+                frames: 3,
+            },
+            d,
+            clock.clone(),
+            Duration::from_millis(100),
+            Arc::default(),
+        )
+        .unwrap(),
+    );
+    let mut source = hub.source(Duration::from_secs(10));
+    let mut grey = hal::aruco::GrayImage::new(16, 12, 0);
+    let t0 = Instant::now();
+    let mut frames = 0;
+    let end = loop {
+        match source.next_frame(&mut grey) {
+            Ok(_) => frames += 1,
+            Err(e) => break e,
+        }
+    };
+    assert!(
+        matches!(end, hal::aruco::SourceError::Closed(_)),
+        "{end:?} after {frames} frames"
+    );
+    assert!((1..=3).contains(&frames), "{frames} frames");
+    assert!(
+        t0.elapsed() < Duration::from_secs(5),
+        "woken, not timed out"
+    );
+    assert!(!hub.io_alive());
+    let depth = Script {
+        bytes: 2 * 16 * 12,
+        items: VecDeque::new(),
+        repeat_last: Some(wall_z16(&d, 0.5)),
+        period: Duration::ZERO,
+    };
+    let conv = DepthToCloud::new(d, d, Isometry3::identity(), 0.001, [0.1, 3.0]);
+    let mut cam = D435Camera::new(depth, hub.clone(), conv, clock.clone(), opts()).unwrap();
+    let mut pts = vec![Point3::origin(); 16 * 12];
+    // once its last frame is older than the pairing allows (200 ms)
+    std::thread::sleep(Duration::from_millis(250));
+    assert_eq!(
+        cam.capture(clock.now(), &mut pts, &mut []),
+        Err(DeviceError::NotConnected("d435 colour stream"))
+    );
 }
 
 #[test]

@@ -14,6 +14,7 @@
 
 pub mod convert;
 pub mod v4l2;
+pub mod wait;
 
 use crate::aruco::{ColorSource, GrayImage, SourceError};
 use crate::clock::Clock;
@@ -114,6 +115,18 @@ struct HubShared {
     shutdown: AtomicBool,
 }
 
+/// Dropped when the `d435-colour` thread ends (returning or unwinding): clears `alive` under
+/// the slot's lock, so a reader between its check and its wait cannot miss the wake-up.
+struct HubClosing(Arc<HubShared>);
+
+impl Drop for HubClosing {
+    fn drop(&mut self) {
+        let _slot = self.0.slot.lock().unwrap_or_else(|e| e.into_inner());
+        self.0.alive.store(false, Ordering::Release);
+        self.0.fresh.notify_all();
+    }
+}
+
 /// Owner of the colour stream: a `d435-colour` thread keeps the newest frame (buffers made at
 /// start; readers copy under a short lock, off the tick).
 pub struct ColorHub {
@@ -157,6 +170,9 @@ impl ColorHub {
         let thread = std::thread::Builder::new()
             .name("d435-colour".into())
             .spawn(move || {
+                // marks the stream ended and wakes the readers however the thread ends, a panic
+                // in the stream included (readers then see `Closed`, the camera `NotConnected`)
+                let _closing = HubClosing(sh.clone());
                 let mut buf = vec![0u8; bytes];
                 while !sh.shutdown.load(Ordering::Acquire) {
                     match stream.next(frame_timeout, &mut buf) {
@@ -182,8 +198,6 @@ impl ColorHub {
                         }
                     }
                 }
-                sh.alive.store(false, Ordering::Release);
-                sh.fresh.notify_all();
             })
             .map_err(|e| StreamError::Open(format!("colour thread: {e}")))?;
         Ok(ColorHub {

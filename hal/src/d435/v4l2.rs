@@ -1,14 +1,15 @@
 //! The D435's streams through Video4Linux2 (the kernel's `uvcvideo` driver exposes the depth
 //! stream as `Z16 ` and the colour stream as `YUYV` on their own `/dev/video*` nodes; no camera
-//! SDK needed). Frames are dequeued from memory-mapped buffers; waiting is bounded by polling
-//! for a filled buffer until the timeout.
+//! SDK needed). Frames are dequeued from memory-mapped buffers; the wait for a filled buffer is
+//! `poll(2)` on the node with the timeout ([`super::wait`]).
 
+use super::wait::wait_readable;
 use super::{FrameStream, StreamError};
 use linuxvideo::format::{PixFormat, PixelFormat};
 use linuxvideo::stream::ReadStream;
 use linuxvideo::Device;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// One capture stream of a V4L2 device.
 pub struct V4l2Stream {
@@ -78,14 +79,10 @@ impl FrameStream for V4l2Stream {
     }
 
     fn next(&mut self, timeout: Duration, out: &mut [u8]) -> Result<(), StreamError> {
-        let t0 = Instant::now();
-        loop {
-            match self.stream.will_block() {
-                Ok(false) => break,
-                Ok(true) if t0.elapsed() >= timeout => return Err(StreamError::Timeout),
-                Ok(true) => std::thread::sleep(Duration::from_micros(500)),
-                Err(e) => return Err(StreamError::Closed(format!("{}: {e}", self.describe))),
-            }
+        match wait_readable(&self.stream, timeout) {
+            Ok(true) => {}
+            Ok(false) => return Err(StreamError::Timeout),
+            Err(e) => return Err(StreamError::Closed(format!("{}: {e}", self.describe))),
         }
         let mut corrupt = false;
         self.stream

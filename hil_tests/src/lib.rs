@@ -6,6 +6,8 @@
 //! - [`mock_ugv`]: an AgileX protocol-V2 UGV peer over cannelloni UDP (or SocketCAN).
 //! - [`loopback`]: both mocks plus the real drivers connected to them (`hal = "loopback"`).
 //! - [`fault_plan`]: scripted faults (drop, delay, stall, corrupt, disconnect, e-stop, ...).
+//! - [`sim_d435`]: the D435's colour / depth V4L2 frames rendered from the simulated world at
+//!   the mocks' pose, for the `hal = "real"` camera path.
 //!
 //! The library depends on `hal` only, so the control process can link it for
 //! `hal = "loopback"`.
@@ -14,6 +16,7 @@ pub mod fault_plan;
 pub mod loopback;
 pub mod mock_tm;
 pub mod mock_ugv;
+pub mod sim_d435;
 pub mod stats;
 
 pub use fault_plan::{Channel, Corruption, Fault, FaultEvent, FaultPlan, FaultSchedule};

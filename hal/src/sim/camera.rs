@@ -12,7 +12,7 @@ use super::geometry::{Shape, V3};
 use super::mount::CameraMount;
 use super::plant::OrganClass;
 use super::shared::SimShared;
-use super::world::{Material, SimWorld, FLOOR_SLOT, NO_PLANT};
+use super::world::{Material, PrimMeta, SimWorld, FLOOR_SLOT, NO_PLANT};
 
 const NONE_SLOT: u32 = u32::MAX;
 use crate::traits::{DepthCamera, DeviceError};
@@ -93,6 +93,8 @@ pub struct SimDepthCamera {
     last_t_g_c: Isometry3<f64>,
     last_q: Joints,
     light_g: V3,
+    /// Point buffer of [`Self::render_color_from`] (made on its first call).
+    color_points: Vec<Point3<f32>>,
 }
 
 impl SimDepthCamera {
@@ -141,6 +143,7 @@ impl SimDepthCamera {
             last_t_g_c: Isometry3::identity(),
             last_q: [0.0; 6],
             light_g: V3::new(0.2, -0.6, 0.75).normalize(),
+            color_points: Vec::new(),
         }
     }
 
@@ -374,15 +377,7 @@ impl SimDepthCamera {
                 let s = self.slot[i];
                 let dgi = self.dirs_g[i];
                 let pg = o + dgi * z;
-                // = world.normal(s, &pg), with the triangles' normals cached
-                let nrm_g = if s == FLOOR_SLOT {
-                    V3::z()
-                } else {
-                    match world.shape(s) {
-                        Shape::Triangle { .. } => self.tri_normal[s as usize],
-                        shape => shape.normal_at(&pg),
-                    }
-                };
+                let nrm_g = hit_normal(world, &self.tri_normal, s, &pg);
                 let c = nrm_g.dot(&dgi).abs() / dgi.norm();
                 if c < cos_max {
                     continue;
@@ -416,24 +411,9 @@ impl SimDepthCamera {
                 let m = world.meta(s);
                 if !colors.is_empty() {
                     // `dirs_g[i]` is `rot * dirs[i]`, and `pg` the hit point from it
-                    let dg = dgi;
-                    let base = match m.material {
-                        Material::Board(b) => world.board_color(b, &pg),
-                        _ => m.color,
-                    };
-                    let mut nrm = nrm_g;
-                    if nrm.dot(&dg) > 0.0 {
-                        nrm = -nrm;
-                    }
-                    let lam = nrm.dot(&self.light_g);
-                    let lam = match m.material {
-                        Material::TwoSided => lam.abs() * 0.85 + 0.15 * lam.max(0.0),
-                        _ => lam.max(0.0),
-                    };
-                    let lum = (amb + (1.0 - amb) * lam) * (1.0 + jit * (2.0 * r_jit - 1.0));
-                    let tint = [1.02f32, 1.0, 0.98];
+                    let lum_jitter = 1.0 + jit * (2.0 * r_jit - 1.0);
                     colors[n_out] =
-                        std::array::from_fn(|k| round_u8(base[k] as f32 * lum * tint[k]));
+                        shade(world, &m, &pg, &dgi, nrm_g, &self.light_g, amb, lum_jitter);
                 }
                 self.truth.push(PointTruth {
                     class: m.class,
@@ -446,6 +426,58 @@ impl SimDepthCamera {
             }
         }
         Ok(n_out)
+    }
+}
+
+impl SimDepthCamera {
+    /// The colour image a camera at `T_G_C` sees (row-major `v * width + u`, `rgb.len() ==
+    /// width * height`): every pixel with a surface in range gets its lit colour, without the
+    /// depth sensor's dropouts, noise or brightness jitter (a colour sensor sees the whole
+    /// scene); pixels without one get `background`. For camera-image consumers of the
+    /// simulated world — e.g. streaming it as the D435's colour stream to a real ArUco
+    /// detector. Consumes the random draws of one depth frame.
+    pub fn render_color_from(
+        &mut self,
+        t_g_c: &Isometry3<f64>,
+        rgb: &mut [[u8; 3]],
+        background: [u8; 3],
+    ) -> Result<(), DeviceError> {
+        let n = self.depth.len();
+        if rgb.len() != n {
+            return Err(DeviceError::Capture(
+                "colour image size differs from the camera's",
+            ));
+        }
+        let mut pts = std::mem::take(&mut self.color_points);
+        pts.resize(n, Point3::origin());
+        let r = self.render_from(t_g_c, &mut pts, &mut []);
+        self.color_points = pts;
+        r?;
+        let o = t_g_c.translation.vector.cast::<f32>();
+        let world = &*self.world;
+        let amb = self.cfg.ambient as f32;
+        for (i, px) in rgb.iter_mut().enumerate() {
+            let z = self.depth[i];
+            if z <= 0.0 {
+                *px = background;
+                continue;
+            }
+            let s = self.slot[i];
+            let dg = self.dirs_g[i];
+            let pg = o + dg * z;
+            let nrm_g = hit_normal(world, &self.tri_normal, s, &pg);
+            *px = shade(
+                world,
+                &world.meta(s),
+                &pg,
+                &dg,
+                nrm_g,
+                &self.light_g,
+                amb,
+                1.0,
+            );
+        }
+        Ok(())
     }
 }
 
@@ -471,6 +503,52 @@ impl DepthCamera for SimDepthCamera {
             seq: self.seq,
         })
     }
+}
+
+/// Unit normal at hit `pg` of slot `s` (`world.normal(s, &pg)` with the triangles' normals
+/// cached in `tri_normal`).
+#[inline]
+fn hit_normal(world: &SimWorld, tri_normal: &[V3], s: u32, pg: &V3) -> V3 {
+    if s == FLOOR_SLOT {
+        V3::z()
+    } else {
+        match world.shape(s) {
+            Shape::Triangle { .. } => tri_normal[s as usize],
+            shape => shape.normal_at(pg),
+        }
+    }
+}
+
+/// Lit colour of a hit: the material's colour (a board's cell colour) under Lambert shading
+/// from `light_g` with ambient `amb` (leaves lit from either side), times `lum_jitter`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn shade(
+    world: &SimWorld,
+    m: &PrimMeta,
+    pg: &V3,
+    dg: &V3,
+    nrm_g: V3,
+    light_g: &V3,
+    amb: f32,
+    lum_jitter: f32,
+) -> [u8; 3] {
+    let base = match m.material {
+        Material::Board(b) => world.board_color(b, pg),
+        _ => m.color,
+    };
+    let mut nrm = nrm_g;
+    if nrm.dot(dg) > 0.0 {
+        nrm = -nrm;
+    }
+    let lam = nrm.dot(light_g);
+    let lam = match m.material {
+        Material::TwoSided => lam.abs() * 0.85 + 0.15 * lam.max(0.0),
+        _ => lam.max(0.0),
+    };
+    let lum = (amb + (1.0 - amb) * lam) * lum_jitter;
+    let tint = [1.02f32, 1.0, 0.98];
+    std::array::from_fn(|k| round_u8(base[k] as f32 * lum * tint[k]))
 }
 
 /// The floor (z = 0 plane) and the range limits for one row of the visibility pass.

@@ -393,27 +393,38 @@ impl SimWorld {
         }
     }
 
-    /// Colour of a board at a hit point: a 6x6 cell ArUco-like pattern (black border, inner
-    /// 4x4 bits from the id).
+    /// Colour of a board at a hit point: the board is one ArUco marker of OpenCV's
+    /// `DICT_4X4_50` ([`BOARD_DICTIONARY`]: 6 x 6 cells, black border, inner 4 x 4 bits of
+    /// its id; ids past the dictionary wrap), drawn as `hal::aruco` reads it — `{M}` at the
+    /// centre, the marker's top row at +y, its left column at -x, seen from +z. So a camera
+    /// image of the world can be decoded by a real ArUco detector (`hal::aruco`), not only by
+    /// the simulated detector's noise model.
     pub fn board_color(&self, board: u16, p_g: &V3) -> [u8; 3] {
         let m = &self.markers[board as usize];
         let pm =
             m.t_g_m
                 .inverse_transform_point(&Point3::new(p_g.x as f64, p_g.y as f64, p_g.z as f64));
         let cell = m.size_m / 6.0;
-        let cx = (((pm.x + m.size_m * 0.5) / cell).floor() as i64).clamp(0, 5);
-        let cy = (((pm.y + m.size_m * 0.5) / cell).floor() as i64).clamp(0, 5);
-        if cx == 0 || cy == 0 || cx == 5 || cy == 5 {
-            return colors::BOARD_BLACK;
-        }
-        let bit = (cy - 1) * 4 + (cx - 1);
-        let code = (m.id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
-        if (code >> bit) & 1 == 1 {
+        let col = (((pm.x + m.size_m * 0.5) / cell).floor() as i64).clamp(0, 5) as usize;
+        let row = (((m.size_m * 0.5 - pm.y) / cell).floor() as i64).clamp(0, 5) as usize;
+        let dict = board_dictionary();
+        let id = m.id % dict.codes.len() as u32;
+        if dict.cell_white(id, row, col) {
             colors::BOARD_WHITE
         } else {
             colors::BOARD_BLACK
         }
     }
+}
+
+/// The ArUco dictionary the simulated boards are printed from.
+pub const BOARD_DICTIONARY: &str = "DICT_4X4_50";
+
+fn board_dictionary() -> &'static crate::aruco::Dictionary {
+    static DICT: std::sync::OnceLock<crate::aruco::Dictionary> = std::sync::OnceLock::new();
+    DICT.get_or_init(|| {
+        crate::aruco::Dictionary::predefined(BOARD_DICTIONARY).expect("built-in dictionary")
+    })
 }
 
 /// Pseudo slot for the floor plane.

@@ -1,6 +1,6 @@
 //! The simulated world's boards are real ArUco markers: a colour image rendered from the world
 //! (`SimDepthCamera::render_color_from`) is decoded by the production detector (`hal::aruco`)
-//! and its board pose is the world's `T_C_M` (the `hal = "real"` camera path can walk the
+//! and its board pose is the world's `T_C_M` (within 1.5 mm / 0.5 deg) (the `hal = "real"` camera path can walk the
 //! simulated row, `rt/tests/real_rig.rs`).
 
 use hal::aruco::{estimate_board_pose, ArucoDetector, BoardLayout, DetectorParams, Dictionary};
@@ -65,7 +65,7 @@ fn rendered_boards_decode_with_the_world_pose() {
                 m.id, pose.rms_px
             );
             assert!(
-                e_mm < 3.0 && e_deg < 1.5,
+                e_mm < 1.5 && e_deg < 0.5,
                 "board {}: {e_mm:.2} mm {e_deg:.2} deg",
                 m.id
             );

@@ -7,9 +7,12 @@
 //! rendered pixels (the world draws them as `DICT_4X4_50` markers), not reported by the
 //! simulated detector's noise model.
 //!
-//! Both streams render at the resolution and intrinsics of the simulated camera
-//! (`hal::sim::d435_intrinsics`, no distortion), so the rt config's colour and depth
-//! intrinsics must be those, with `T_Ccolor_Cdepth` = identity and `depth_scale_m` = 0.001.
+//! The depth stream renders at the simulated camera's resolution and intrinsics
+//! (`hal::sim::d435_intrinsics`, no distortion), the colour stream at [`COLOUR_SCALE`] times
+//! that ([`colour_camera`]; the D435's colour sensor out-resolves its depth one too, and
+//! ArUco poses of a single marker need the pixels), from the same optical centre: the rt
+//! config's intrinsics must be those, with `T_Ccolor_Cdepth` = identity and `depth_scale_m` =
+//! 0.001 (`rt::loopback_rig::d435_frames_camera` sets them).
 
 use hal::d435::convert::rgb_to_yuyv;
 use hal::d435::{FrameStream, StreamError};
@@ -45,6 +48,18 @@ pub struct SimD435Stream {
     pub frames: u64,
 }
 
+/// Colour resolution / depth resolution of the simulated D435.
+pub const COLOUR_SCALE: u32 = 2;
+
+/// The simulated colour camera of a depth camera config: [`COLOUR_SCALE`] times its size (same
+/// field of view and optical centre).
+pub fn colour_camera(depth: &hal::sim::CameraConfig) -> hal::sim::CameraConfig {
+    let mut c = depth.clone();
+    c.width = depth.width * COLOUR_SCALE;
+    c.height = depth.height * COLOUR_SCALE;
+    c
+}
+
 /// Grey of colour pixels that see nothing in range (the greenhouse behind the row).
 pub const BACKGROUND_RGB: [u8; 3] = [96, 100, 104];
 
@@ -53,8 +68,8 @@ pub const COLOUR_NOISE_LEVELS: i32 = 3;
 
 impl SimD435Stream {
     /// A stream of `kind` from `world` through `mount` (the true hand-eye and kinematics) at
-    /// the pose in `shared`, with the simulated camera settings `cam_cfg`; `seed` drives the
-    /// depth noise.
+    /// the pose in `shared`, with the simulated depth camera's settings `cam_cfg` (the colour
+    /// stream renders at [`colour_camera`] of it); `seed` drives the noise.
     pub fn new(
         kind: SimStreamKind,
         world: Arc<SimWorld>,
@@ -64,6 +79,11 @@ impl SimD435Stream {
         fps: u32,
         seed: u64,
     ) -> SimD435Stream {
+        let cam_cfg = match kind {
+            SimStreamKind::Colour => colour_camera(cam_cfg),
+            SimStreamKind::Depth => cam_cfg.clone(),
+        };
+        let cam_cfg = &cam_cfg;
         let cam = SimDepthCamera::new(world, shared.clone(), mount, cam_cfg, seed);
         let (width, height) = (cam_cfg.width as usize, cam_cfg.height as usize);
         SimD435Stream {

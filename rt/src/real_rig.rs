@@ -5,17 +5,17 @@
 //! (`hal::aruco`), then the TM5-900 driver (`[tm]`) and the UGV link (`[can]`: SocketCAN or
 //! cannelloni). Nothing here has run against the robot's hardware yet (see README).
 
-use crate::camera_thread::CameraSource;
+use crate::camera_thread::{CameraSource, FrameSource};
 use crate::config::{CanTransportKind, Config};
 use crate::mission::params::RegistryEntry;
 use crate::rig::{counter_pairs, CounterSource, Rig, RigError};
-use hal::aruco::{ArucoMarkerDetector, ArucoStreamConfig};
+use hal::aruco::{ArucoMarkerDetector, ArucoStreamConfig, BoardLayout};
 use hal::d435::convert::DepthToCloud;
 use hal::d435::v4l2::V4l2Stream;
 use hal::d435::{ColorHub, D435Camera, D435Counters, D435Options, FrameStream};
 use hal::tm::Tm5Driver;
 use hal::ugv::{CannelloniUdp, SocketCan, UgvLink, UgvLinkConfig};
-use hal::Clock;
+use hal::{Clock, MarkerDetector};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -96,12 +96,23 @@ pub fn real_rig(cfg: &Config, clock: Arc<dyn Clock>) -> Result<Rig, RigError> {
     real_rig_on(cfg, clock, d435)
 }
 
-/// [`real_rig`] around an opened camera (tests pass scripted streams; the drivers are real).
-pub fn real_rig_on<S: FrameStream + 'static>(
+/// The camera side of the real rig: the D435 as the mission's camera, the ArUco thread on its
+/// colour stream posing `boards` (`(marker id, layout)`), their counter sources (`d435`,
+/// `aruco`) and the colour hub to keep alive for the run.
+pub struct CameraSide {
+    pub camera: Box<dyn FrameSource>,
+    pub detector: Box<dyn MarkerDetector>,
+    pub counters: Vec<CounterSource>,
+    pub guard: Box<dyn Send>,
+}
+
+/// Starts the ArUco thread of `[camera.aruco]` on the opened camera's colour stream (also the
+/// camera path of `hal = "loopback"` with `sim.camera_stream = "d435_frames"`).
+pub fn camera_side<S: FrameStream + 'static>(
     cfg: &Config,
-    clock: Arc<dyn Clock>,
     d435: OpenedD435<S>,
-) -> Result<Rig, RigError> {
+    boards: Vec<(u32, BoardLayout)>,
+) -> Result<CameraSide, RigError> {
     let cam = &cfg.camera;
     let frame_timeout = Duration::from_millis(u64::from(cam.d435.frame_timeout_ms));
     let OpenedD435 {
@@ -116,11 +127,7 @@ pub fn real_rig_on<S: FrameStream + 'static>(
                 .aruco
                 .detector()
                 .map_err(|e| RigError::Camera(e.to_string()))?,
-            boards: cfg
-                .markers
-                .iter()
-                .filter_map(|m| m.board.map(|b| (m.id, b)))
-                .collect(),
+            boards,
             max_rms_px: cam.aruco.max_rms_px,
             max_frame_age: Duration::from_millis(u64::from(cam.aruco.max_frame_age_ms)),
             max_consecutive_lost: 0,
@@ -129,6 +136,36 @@ pub fn real_rig_on<S: FrameStream + 'static>(
         },
     )
     .map_err(|e| RigError::Camera(format!("aruco thread: {e}")))?;
+    let aruco_c = detector.counters();
+    Ok(CameraSide {
+        camera: Box::new(CameraSource(camera)),
+        detector: Box::new(detector),
+        counters: vec![
+            CounterSource {
+                driver: "d435".into(),
+                read: Box::new(move || counter_pairs(&d435_counters.snapshot())),
+            },
+            CounterSource {
+                driver: "aruco".into(),
+                read: Box::new(move || counter_pairs(&aruco_c.snapshot())),
+            },
+        ],
+        guard: Box::new(hub),
+    })
+}
+
+/// [`real_rig`] around an opened camera (tests pass scripted streams; the drivers are real).
+pub fn real_rig_on<S: FrameStream + 'static>(
+    cfg: &Config,
+    clock: Arc<dyn Clock>,
+    d435: OpenedD435<S>,
+) -> Result<Rig, RigError> {
+    let boards = cfg
+        .markers
+        .iter()
+        .filter_map(|m| m.board.map(|b| (m.id, b)))
+        .collect();
+    let cam_side = camera_side(cfg, d435, boards)?;
 
     let arm = Tm5Driver::start(cfg.tm.driver_config(), clock.clone())
         .map_err(|e| RigError::Driver(format!("tm5: {e}")))?;
@@ -164,36 +201,30 @@ pub fn real_rig_on<S: FrameStream + 'static>(
         }
         names.push(m.plant.clone());
     }
-    let (tm_c, ugv_c, aruco_c) = (arm.counters(), ugv.counters(), detector.counters());
-    let d435_c = d435_counters;
+    let (tm_c, ugv_c) = (arm.counters(), ugv.counters());
+    let mut counters = vec![
+        CounterSource {
+            driver: "tm5".into(),
+            read: Box::new(move || counter_pairs(&tm_c.snapshot())),
+        },
+        CounterSource {
+            driver: "ugv".into(),
+            read: Box::new(move || counter_pairs(&ugv_c.snapshot())),
+        },
+    ];
+    counters.extend(cam_side.counters);
     Ok(Rig {
         arm: Box::new(arm),
         ugv: Box::new(ugv),
-        detector: Box::new(detector),
-        camera: Box::new(CameraSource(camera)),
+        detector: cam_side.detector,
+        camera: cam_side.camera,
         registry,
         plant_names: names,
-        t_f_c: cam.t_f_c.to_isometry(),
+        t_f_c: cfg.camera.t_f_c.to_isometry(),
         truth: Vec::new(),
-        frame_points: (cam.d435.depth_intrinsics.width * cam.d435.depth_intrinsics.height) as usize,
-        counters: vec![
-            CounterSource {
-                driver: "tm5".into(),
-                read: Box::new(move || counter_pairs(&tm_c.snapshot())),
-            },
-            CounterSource {
-                driver: "ugv".into(),
-                read: Box::new(move || counter_pairs(&ugv_c.snapshot())),
-            },
-            CounterSource {
-                driver: "d435".into(),
-                read: Box::new(move || counter_pairs(&d435_c.snapshot())),
-            },
-            CounterSource {
-                driver: "aruco".into(),
-                read: Box::new(move || counter_pairs(&aruco_c.snapshot())),
-            },
-        ],
-        guards: vec![Box::new(hub)],
+        frame_points: (cfg.camera.d435.depth_intrinsics.width
+            * cfg.camera.d435.depth_intrinsics.height) as usize,
+        counters,
+        guards: vec![cam_side.guard],
     })
 }

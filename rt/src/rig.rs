@@ -128,6 +128,18 @@ pub fn sim_rig_on(
     shared: Arc<SimShared>,
 ) -> Result<Rig, RigError> {
     let world = Arc::new(SimWorld::new(&sim.world, &sim.plant, seed));
+    sim_rig_in(sim, world, seed, max_plants, shared)
+}
+
+/// [`sim_rig_on`] in a world already built from `sim` and `seed` (the loopback rig also
+/// renders the D435's frames from it).
+pub fn sim_rig_in(
+    sim: &hal::sim::SimConfig,
+    world: Arc<SimWorld>,
+    seed: u64,
+    max_plants: usize,
+    shared: Arc<SimShared>,
+) -> Result<Rig, RigError> {
     let mount = CameraMount::from_config(sim);
     let arm = SimArm::new(shared.clone(), &sim.arm);
     let ugv = SimUgv::new(shared.clone(), &sim.ugv);

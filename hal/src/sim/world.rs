@@ -395,8 +395,9 @@ impl SimWorld {
 
     /// Colour of a board at a hit point: the board is one ArUco marker of OpenCV's
     /// `DICT_4X4_50` ([`BOARD_DICTIONARY`]: 6 x 6 cells, black border, inner 4 x 4 bits of
-    /// its id; ids past the dictionary wrap), drawn as `hal::aruco` reads it — `{M}` at the
-    /// centre, the marker's top row at +y, its left column at -x, seen from +z. So a camera
+    /// its id; ids past the dictionary wrap), printed on the top face as `hal::aruco` reads it
+    /// — `{M}` at the centre, the marker's top row at +y, its left column at -x, seen from +z;
+    /// the board's edges are white. So a camera
     /// image of the world can be decoded by a real ArUco detector (`hal::aruco`), not only by
     /// the simulated detector's noise model.
     pub fn board_color(&self, board: u16, p_g: &V3) -> [u8; 3] {
@@ -404,6 +405,11 @@ impl SimWorld {
         let pm =
             m.t_g_m
                 .inverse_transform_point(&Point3::new(p_g.x as f64, p_g.y as f64, p_g.z as f64));
+        // the print is on the top face (z = 0 of {M}); the board's edges are its white stock
+        // (a black edge would widen the marker's border in oblique views and bias its pose)
+        if pm.z < -1e-4 {
+            return colors::BOARD_WHITE;
+        }
         let cell = m.size_m / 6.0;
         let col = (((pm.x + m.size_m * 0.5) / cell).floor() as i64).clamp(0, 5) as usize;
         let row = (((m.size_m * 0.5 - pm.y) / cell).floor() as i64).clamp(0, 5) as usize;

@@ -39,7 +39,7 @@ pub use runtime::{
     OutputConfig, PoolConfig, RtOptions, SkipPolicy, VirtualCosts,
 };
 pub use safety::{KeepOutBox, SafetyConfig, Watchdog, WatchdogConfig, WatchdogReaction};
-pub use sim::SimConfig;
+pub use sim::{SimCameraStream, SimConfig};
 pub use validate::Validator;
 
 use serde::{Deserialize, Serialize};
@@ -223,6 +223,17 @@ impl Config {
         if self.hal == HalKind::Real {
             hardware::validate_real_boards(&self.markers, &self.camera.aruco, v);
         }
+        if self.sim.camera_stream == SimCameraStream::D435Frames && self.hal != HalKind::Loopback {
+            v.fail(
+                "sim.camera_stream",
+                "\"d435_frames\"",
+                format!(
+                    "the rendered D435 frames need hal = \"loopback\" (they are paced in real \
+                     time at the mock peers' pose; hal = {:?})",
+                    self.hal
+                ),
+            );
+        }
         if self.hal == HalKind::Real && self.markers.is_empty() {
             v.fail(
                 "markers",
@@ -347,13 +358,15 @@ impl Config {
             }
         }
         if self.hal == HalKind::Real {
-            let need = self.camera.intrinsics.width * self.camera.intrinsics.height;
+            // one point per depth pixel at most (hal::d435::convert::DepthToCloud)
+            let d = &self.camera.d435.depth_intrinsics;
+            let need = d.width * d.height;
             if self.pools.frame_capacity_points < need {
                 v.fail(
                     "pools.frame_capacity_points",
                     self.pools.frame_capacity_points,
                     format!(
-                        "must hold one camera frame: >= camera.intrinsics.width * height ({need})"
+                        "must hold one camera frame: >= camera.d435.depth_intrinsics.width * height ({need})"
                     ),
                 );
             }

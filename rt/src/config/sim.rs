@@ -26,6 +26,25 @@ pub struct SimConfig {
     pub marker_noise_scale: f64,
     /// Probability that a capture returns an empty frame (fault injection, 0 = never).
     pub empty_frame_prob: f64,
+    /// How the mission sees the simulated world (see [`SimCameraStream`]).
+    pub camera_stream: SimCameraStream,
+}
+
+/// The camera and marker detector the mission gets in front of the simulated world.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SimCameraStream {
+    /// The simulated depth camera's clouds and the simulated detector's board poses (its noise
+    /// model, Table 7.7), straight into the mission.
+    #[default]
+    Model,
+    /// `hal = "loopback"` only: the D435's colour (YUYV) and depth (Z16) frames rendered from
+    /// the world at the mock peers' pose (`hil_tests::sim_d435`) and read by the `hal = "real"`
+    /// camera path — `hal::d435` conversion and colour thread, the ArUco thread decoding the
+    /// boards from the pixels. The config's `[camera]` intrinsics, `t_ccolor_cdepth`,
+    /// `[camera.d435]` streams and `[camera.aruco] dictionary` are replaced by the simulated
+    /// camera's; the rest of `[camera.aruco]` / `[camera.d435]` applies.
+    D435Frames,
 }
 
 impl Default for SimConfig {
@@ -41,6 +60,7 @@ impl Default for SimConfig {
             depth_noise_scale: 1.0,
             marker_noise_scale: 1.0,
             empty_frame_prob: 0.0,
+            camera_stream: SimCameraStream::Model,
         }
     }
 }

@@ -449,3 +449,26 @@ board = { markers_x = 1, markers_y = 1, marker_length_m = 0.03, separation_m = 0
     assert!(keys.contains(&"markers[0].board.first_id"), "{e}");
     assert!(keys.contains(&"markers[1].board.first_id"), "{e}");
 }
+
+/// With `hal = "real"` a cloud frame holds one point per depth pixel: the pool is sized by the
+/// depth stream (`[camera.d435] depth_intrinsics`), not the larger colour stream.
+#[test]
+fn real_frames_are_sized_by_the_depth_stream() {
+    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/tm5-900-real.toml");
+    let mut c = load(p).unwrap();
+    let d = c.camera.d435.depth_intrinsics;
+    assert!(d.width * d.height < c.camera.intrinsics.width * c.camera.intrinsics.height);
+    c.pools.frame_capacity_points = d.width * d.height;
+    assert!(c.validate().is_ok(), "{:?}", c.validate());
+    c.pools.frame_capacity_points = d.width * d.height - 1;
+    let ConfigError::Invalid { violations, .. } = c.validate().unwrap_err() else {
+        panic!("expected violations")
+    };
+    assert!(
+        violations
+            .iter()
+            .any(|v| v.key == "pools.frame_capacity_points"
+                && v.rule.contains("camera.d435.depth_intrinsics")),
+        "{violations:?}"
+    );
+}

@@ -2,7 +2,7 @@
 //! logger), runs the mission to its end and returns what the report needs.
 
 use crate::camera_thread::{spawn_camera, CameraFaults, FaultyCamera};
-use crate::config::{ClockKind, Config, HalKind};
+use crate::config::{ClockKind, Config, HalKind, SimCameraStream};
 use crate::console::console_line;
 use crate::exec::os::{self, RtRequest, RtSetupReport};
 use crate::exec::{Executor, Histogram, SkipPolicy, TickStats};
@@ -211,8 +211,13 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         t_f_c,
         Some(req.out_dir.clone()),
         virtual_clock,
-        // Simulated frames (sim, and the loopback rig's camera) carry ground-truth labels.
-        matches!(cfg.hal, HalKind::Sim | HalKind::Loopback),
+        // Simulated frames (sim, and the loopback rig's simulated camera) carry ground-truth
+        // labels; the D435 path (hal = real, loopback with d435_frames) writes none.
+        match cfg.hal {
+            HalKind::Sim => true,
+            HalKind::Loopback => cfg.sim.camera_stream == SimCameraStream::Model,
+            HalKind::Real => false,
+        },
     );
     let ik = setup::ik_solver(&cfg);
     let ctx = ReportContext {

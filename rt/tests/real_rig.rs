@@ -305,5 +305,9 @@ fn the_real_camera_path_phenotypes_a_simulated_plant() {
         (h - truth).abs() <= 0.08,
         "height {h:.3} m vs the world's {truth:.3} m"
     );
+    // the D435 path carries no organ labels: no organ accuracy, no visible-node truth (the
+    // pool's label buffers are never written by it)
+    assert_eq!(p.organ_accuracy, None);
+    assert_eq!(p.truth.as_ref().and_then(|t| t.nodes_seen), None);
     assert_eq!(res.report.ended, "end_of_row");
 }

@@ -278,13 +278,18 @@ pub fn build(
     }
     if write_clouds {
         if let Some(dir) = out_dir {
-            write_plant_clouds(&mut rec, &w, dir);
+            write_plant_clouds(&mut rec, &w, dir, ground_truth_labels);
         }
     }
     rec
 }
 
-fn write_plant_clouds(rec: &mut PlantRecord, w: &WorkspaceView, dir: &Path) {
+fn write_plant_clouds(
+    rec: &mut PlantRecord,
+    w: &WorkspaceView,
+    dir: &Path,
+    ground_truth_labels: bool,
+) {
     let sub = dir.join("clouds");
     if std::fs::create_dir_all(&sub).is_err() {
         return;
@@ -298,8 +303,9 @@ fn write_plant_clouds(rec: &mut PlantRecord, w: &WorkspaceView, dir: &Path) {
     }
     // Simulated runs: the merged cloud with its ground-truth organ labels (`label` column) and
     // organ instances (`instance`: node index per plant organ), for offline evaluation
-    // (`phenotool eval-seg`).
-    if w.global.labels().is_some_and(|l| l.len() == w.global.len()) {
+    // (`phenotool eval-seg`). Only when the camera writes them: a real (or D435-frames)
+    // camera leaves the label buffers of the pool frames untouched.
+    if ground_truth_labels && w.global.labels().is_some_and(|l| l.len() == w.global.len()) {
         let mut truth = Cloud::new(Channels {
             label: true,
             instance: w.global.instances().is_some(),

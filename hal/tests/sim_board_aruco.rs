@@ -1,7 +1,8 @@
 //! The simulated world's boards are real ArUco markers: a colour image rendered from the world
 //! (`SimDepthCamera::render_color_from`) is decoded by the production detector (`hal::aruco`)
-//! and its board pose is the world's `T_C_M` (within 1.5 mm / 0.5 deg) (the `hal = "real"` camera path can walk the
-//! simulated row, `rt/tests/real_rig.rs`).
+//! and its board pose is the world's `T_C_M` within 1.5 mm / 0.5 deg, so the `hal = "real"`
+//! camera path can walk the simulated row (`sim.camera_stream = "d435_frames"`,
+//! `rt/tests/real_rig.rs`).
 
 use hal::aruco::{estimate_board_pose, ArucoDetector, BoardLayout, DetectorParams, Dictionary};
 use hal::sim::views::look_at;
@@ -44,6 +45,7 @@ fn rendered_boards_decode_with_the_world_pose() {
             cam.render_color_from(&t_g_c, &mut rgb, [96, 100, 104])
                 .unwrap();
             let grey = hal::aruco::GrayImage::from_rgb(w, h, &rgb).unwrap();
+            // SIM_BOARD_DUMP=DIR saves every rendered view as PGM
             if let Ok(d) = std::env::var("SIM_BOARD_DUMP") {
                 std::fs::write(format!("{d}/board{}_{dx}.pgm", m.id), grey.to_pgm()).unwrap();
             }

@@ -229,6 +229,7 @@ fn the_real_camera_path_phenotypes_a_simulated_plant() {
     cfg.camera.fps = 15;
     cfg.sim.seed = 2;
     cfg.mission.max_plants = 1;
+    // RR_CLOUDS=1 keeps the run's PLY clouds (under target/tmp) for a look at what was measured
     cfg.mission.write_clouds = std::env::var("RR_CLOUDS").is_ok();
     cfg.executor.rt.sched_fifo = false;
     cfg.executor.rt.mlockall = false;

@@ -40,6 +40,9 @@ pub fn wait_readable(fd: impl AsFd, timeout: Duration) -> Result<bool, WaitError
                 if ev.contains(PollFlags::POLLIN) {
                     return Ok(true);
                 }
+                if Instant::now() >= deadline {
+                    return Ok(false);
+                }
             }
             Err(Errno::EINTR) => continue,
             Err(e) => return Err(WaitError::Poll(e)),

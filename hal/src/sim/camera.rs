@@ -93,8 +93,6 @@ pub struct SimDepthCamera {
     last_t_g_c: Isometry3<f64>,
     last_q: Joints,
     light_g: V3,
-    /// Point buffer of [`Self::render_color_from`] (made on its first call).
-    color_points: Vec<Point3<f32>>,
 }
 
 impl SimDepthCamera {
@@ -143,7 +141,6 @@ impl SimDepthCamera {
             last_t_g_c: Isometry3::identity(),
             last_q: [0.0; 6],
             light_g: V3::new(0.2, -0.6, 0.75).normalize(),
-            color_points: Vec::new(),
         }
     }
 
@@ -193,12 +190,120 @@ impl SimDepthCamera {
                 "colour buffer length differs from point buffer",
             ));
         }
+        let o = self.visibility(t_g_c);
+        let (w, h) = (self.cfg.width as usize, self.cfg.height as usize);
+        let zmin = self.cfg.min_range_m as f32;
+        let zmax = self.cfg.max_range_m as f32;
+        let world = &*self.world;
+        // the floor and the range limits are applied one row ahead of pass 2 (which reads the
+        // rows above and below), while the rows are in cache
+        macro_rules! finish {
+            ($v:expr) => {{
+                let r = $v * w..($v + 1) * w;
+                finish_row(
+                    &self.dirs_g[r.clone()],
+                    &mut self.depth[r.clone()],
+                    &mut self.slot[r],
+                    o.z,
+                    zmin,
+                    zmax,
+                )
+            }};
+        }
+        finish!(0);
+        // pass 2: sensor effects, colour, output
+        let cfg = &self.cfg;
+        let cos_max = cfg.grazing_max_deg.to_radians().cos() as f32;
+        let cos_soft = cfg.grazing_soft_deg.to_radians().cos() as f32;
+        let k_sigma = (cfg.sigma_disparity_px / (self.intr.fx * cfg.baseline_m)) as f32;
+        let amb = cfg.ambient as f32;
+        let jit = cfg.brightness_jitter as f32;
+        self.truth.clear();
+        let mut n_out = 0usize;
+        let mut prng = SplitMix64(self.rng.next_u64());
+        for v in 0..h {
+            if v + 1 < h {
+                finish!(v + 1);
+            }
+            for u in 0..w {
+                let i = v * w + u;
+                let z = self.depth[i];
+                if z <= 0.0 {
+                    continue;
+                }
+                // all random draws for a valid pixel happen in a fixed order (determinism)
+                let r_drop: f32 = prng.gen();
+                let r_graze: f32 = prng.gen();
+                let r_edge: f32 = prng.gen();
+                let noise: f32 = prng.sample(StandardNormal);
+                let r_jit: f32 = prng.gen();
+                if (r_drop as f64) < cfg.random_dropout_prob {
+                    continue;
+                }
+                // incidence (same arithmetic as a separate normal pass, only where needed)
+                let s = self.slot[i];
+                let dgi = self.dirs_g[i];
+                let pg = o + dgi * z;
+                let nrm_g = hit_normal(world, &self.tri_normal, s, &pg);
+                let c = nrm_g.dot(&dgi).abs() / dgi.norm();
+                if c < cos_max {
+                    continue;
+                }
+                if c < cos_soft && r_graze < (cos_soft - c) / (cos_soft - cos_max) {
+                    continue;
+                }
+                // the far side of a depth edge drops with probability `edge_dropout_prob`: the
+                // neighbours only matter when the draw says "drop"
+                if (r_edge as f64) < cfg.edge_dropout_prob {
+                    let jump = cfg.edge_jump_rel as f32 * z;
+                    let depth = &self.depth;
+                    let is_edge = |j: usize| {
+                        let zn = depth[j];
+                        zn > 0.0 && z - zn > jump
+                    };
+                    if (u > 0 && is_edge(i - 1))
+                        || (u + 1 < w && is_edge(i + 1))
+                        || (v > 0 && is_edge(i - w))
+                        || (v + 1 < h && is_edge(i + w))
+                    {
+                        continue;
+                    }
+                }
+                if n_out >= points.len() {
+                    continue;
+                }
+                let zn = z + k_sigma * z * z * noise;
+                let dc = V3::new(self.ray_x[u], self.ray_y[v], 1.0);
+                points[n_out] = Point3::new(dc.x * zn, dc.y * zn, zn);
+                let m = world.meta(s);
+                if !colors.is_empty() {
+                    // `dirs_g[i]` is `rot * dirs[i]`, and `pg` the hit point from it
+                    let lum_jitter = 1.0 + jit * (2.0 * r_jit - 1.0);
+                    colors[n_out] =
+                        shade(world, &m, &pg, &dgi, nrm_g, &self.light_g, amb, lum_jitter);
+                }
+                self.truth.push(PointTruth {
+                    class: m.class,
+                    plant: m.plant,
+                    organ: m.organ,
+                    z_true_m: z,
+                    pixel: i as u32,
+                });
+                n_out += 1;
+            }
+        }
+        Ok(n_out)
+    }
+
+    /// Pass 1 of a frame from `T_G_C`: per-pixel ray directions in `{G}` (`dirs_g`), closest
+    /// hit depth (`depth`, infinite = none) and slot (`slot`) of the world's primitives, before
+    /// the floor and the range limits ([`finish_row`]). Returns the camera origin in `{G}`.
+    fn visibility(&mut self, t_g_c: &Isometry3<f64>) -> V3 {
         self.last_t_g_c = *t_g_c;
         let tf = t_g_c.cast::<f32>();
         let rot = tf.rotation.to_rotation_matrix();
         let o = tf.translation.vector;
         let (w, h) = (self.cfg.width as usize, self.cfg.height as usize);
-        let zmin = self.cfg.min_range_m as f32;
         let zmax = self.cfg.max_range_m as f32;
         let world = &*self.world;
         // pass 1: visibility. Exact ray casting, evaluated primitive-major: every primitive is
@@ -328,104 +433,7 @@ impl SimDepthCamera {
                 self.rects[s as usize],
             );
         }
-        // the floor and the range limits are applied one row ahead of pass 2 (which reads the
-        // rows above and below), while the rows are in cache
-        macro_rules! finish {
-            ($v:expr) => {{
-                let r = $v * w..($v + 1) * w;
-                finish_row(
-                    &self.dirs_g[r.clone()],
-                    &mut self.depth[r.clone()],
-                    &mut self.slot[r],
-                    o.z,
-                    zmin,
-                    zmax,
-                )
-            }};
-        }
-        finish!(0);
-        // pass 2: sensor effects, colour, output
-        let cfg = &self.cfg;
-        let cos_max = cfg.grazing_max_deg.to_radians().cos() as f32;
-        let cos_soft = cfg.grazing_soft_deg.to_radians().cos() as f32;
-        let k_sigma = (cfg.sigma_disparity_px / (self.intr.fx * cfg.baseline_m)) as f32;
-        let amb = cfg.ambient as f32;
-        let jit = cfg.brightness_jitter as f32;
-        self.truth.clear();
-        let mut n_out = 0usize;
-        let mut prng = SplitMix64(self.rng.next_u64());
-        for v in 0..h {
-            if v + 1 < h {
-                finish!(v + 1);
-            }
-            for u in 0..w {
-                let i = v * w + u;
-                let z = self.depth[i];
-                if z <= 0.0 {
-                    continue;
-                }
-                // all random draws for a valid pixel happen in a fixed order (determinism)
-                let r_drop: f32 = prng.gen();
-                let r_graze: f32 = prng.gen();
-                let r_edge: f32 = prng.gen();
-                let noise: f32 = prng.sample(StandardNormal);
-                let r_jit: f32 = prng.gen();
-                if (r_drop as f64) < cfg.random_dropout_prob {
-                    continue;
-                }
-                // incidence (same arithmetic as a separate normal pass, only where needed)
-                let s = self.slot[i];
-                let dgi = self.dirs_g[i];
-                let pg = o + dgi * z;
-                let nrm_g = hit_normal(world, &self.tri_normal, s, &pg);
-                let c = nrm_g.dot(&dgi).abs() / dgi.norm();
-                if c < cos_max {
-                    continue;
-                }
-                if c < cos_soft && r_graze < (cos_soft - c) / (cos_soft - cos_max) {
-                    continue;
-                }
-                // the far side of a depth edge drops with probability `edge_dropout_prob`: the
-                // neighbours only matter when the draw says "drop"
-                if (r_edge as f64) < cfg.edge_dropout_prob {
-                    let jump = cfg.edge_jump_rel as f32 * z;
-                    let depth = &self.depth;
-                    let is_edge = |j: usize| {
-                        let zn = depth[j];
-                        zn > 0.0 && z - zn > jump
-                    };
-                    if (u > 0 && is_edge(i - 1))
-                        || (u + 1 < w && is_edge(i + 1))
-                        || (v > 0 && is_edge(i - w))
-                        || (v + 1 < h && is_edge(i + w))
-                    {
-                        continue;
-                    }
-                }
-                if n_out >= points.len() {
-                    continue;
-                }
-                let zn = z + k_sigma * z * z * noise;
-                let dc = V3::new(self.ray_x[u], self.ray_y[v], 1.0);
-                points[n_out] = Point3::new(dc.x * zn, dc.y * zn, zn);
-                let m = world.meta(s);
-                if !colors.is_empty() {
-                    // `dirs_g[i]` is `rot * dirs[i]`, and `pg` the hit point from it
-                    let lum_jitter = 1.0 + jit * (2.0 * r_jit - 1.0);
-                    colors[n_out] =
-                        shade(world, &m, &pg, &dgi, nrm_g, &self.light_g, amb, lum_jitter);
-                }
-                self.truth.push(PointTruth {
-                    class: m.class,
-                    plant: m.plant,
-                    organ: m.organ,
-                    z_true_m: z,
-                    pixel: i as u32,
-                });
-                n_out += 1;
-            }
-        }
-        Ok(n_out)
+        o
     }
 }
 
@@ -435,25 +443,29 @@ impl SimDepthCamera {
     /// depth sensor's dropouts, noise or brightness jitter (a colour sensor sees the whole
     /// scene); pixels without one get `background`. For camera-image consumers of the
     /// simulated world — e.g. streaming it as the D435's colour stream to a real ArUco
-    /// detector. Consumes the random draws of one depth frame.
+    /// detector. Runs only the visibility pass: no random draws, no depth output.
     pub fn render_color_from(
         &mut self,
         t_g_c: &Isometry3<f64>,
         rgb: &mut [[u8; 3]],
         background: [u8; 3],
     ) -> Result<(), DeviceError> {
-        let n = self.depth.len();
-        if rgb.len() != n {
+        if rgb.len() != self.depth.len() {
             return Err(DeviceError::Capture(
                 "colour image size differs from the camera's",
             ));
         }
-        let mut pts = std::mem::take(&mut self.color_points);
-        pts.resize(n, Point3::origin());
-        let r = self.render_from(t_g_c, &mut pts, &mut []);
-        self.color_points = pts;
-        r?;
-        let o = t_g_c.translation.vector.cast::<f32>();
+        let o = self.visibility(t_g_c);
+        let w = self.cfg.width as usize;
+        let (zmin, zmax) = (self.cfg.min_range_m as f32, self.cfg.max_range_m as f32);
+        for ((d, depth), slot) in self
+            .dirs_g
+            .chunks_exact(w)
+            .zip(self.depth.chunks_exact_mut(w))
+            .zip(self.slot.chunks_exact_mut(w))
+        {
+            finish_row(d, depth, slot, o.z, zmin, zmax);
+        }
         let world = &*self.world;
         let amb = self.cfg.ambient as f32;
         for (i, px) in rgb.iter_mut().enumerate() {

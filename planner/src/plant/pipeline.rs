@@ -113,9 +113,12 @@ pub struct AnalyzeReport {
     /// Not in the thesis: the height above the root (`plant_height_above_root_m`) of the
     /// filtered cloud without the leaves set aside as neighbouring plants' (`neighbour_leaves`)
     /// whose highest point lies nearer a neighbour's stem than this plant's axis (x = y = 0): the
-    /// far-side row's taller plants reach over this one's top into the ROI. (A set-aside leaf
-    /// topping out on this plant's side still counts: when the rule errs on an own apex leaf,
-    /// the height keeps it.) `None` without a segmentation.
+    /// far-side row's taller plants reach over this one's top into the ROI; also those lying
+    /// wholly above the top of the segmented stem (a leaf hangs from a node below the apex, so
+    /// a set-aside leaf floating over the stem top is a far-side one reaching across, whichever
+    /// side its top is on). (A set-aside leaf that tops out on this plant's side and reaches
+    /// below the stem top still counts: when the rule errs on an own apex leaf, the height keeps
+    /// it.) `None` without a segmentation.
     pub height_own_m: Option<f64>,
     pub stem: StemSummary,
     pub occluded_regions_m: Vec<[f64; 2]>,
@@ -271,12 +274,19 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
     report.leaves = seg.leaves.iter().map(summary).collect();
     report.petioles = seg.petioles.iter().map(summary).collect();
     report.neighbour_leaves = seg.neighbour_leaves.iter().map(summary).collect();
+    // The segmented stem's top (SEA's stem, densified when `adapt_to_stem`).
+    let seg_stem_top_z = stem
+        .iter()
+        .filter_map(|&i| index.d1.points().get(i))
+        .map(|p| p.z as f64)
+        .max_by(f64::total_cmp);
     let own = height_without(
         &work,
         &index.map,
         &seg.neighbour_leaves,
         &index.d1,
         &seg_cfg.neighbour_stems_xy_m,
+        seg_stem_top_z,
     );
     report.height_own_m = own.map(|o| o.height_m);
     let stem_top = occ.sea.best().and_then(|c| {
@@ -310,13 +320,15 @@ fn eta_against(stem_top_z_m: f64, z_base_m: f64, top_z_m: f64) -> Option<f64> {
 
 /// [`AnalyzeReport::height_own_m`]: the extent of the points of `cloud` except those whose
 /// `P_d1` voxel (`map`) belongs to a cluster of `aside` whose highest voxel lies (in x/y) nearer
-/// one of `neighbours` than the axis x = y = 0. `None` when no point is left.
+/// one of `neighbours` than the axis x = y = 0, or whose lowest voxel lies above `stem_top_z_m`
+/// (the segmented stem's top). `None` when no point is left.
 fn height_without(
     cloud: &Cloud,
     map: &[u32],
     aside: &[super::segment::OrganCluster],
     d1: &Cloud,
     neighbours: &[[f64; 2]],
+    stem_top_z_m: Option<f64>,
 ) -> Option<OwnExtent> {
     let theirs = |x: f64, y: f64| {
         let own2 = x * x + y * y;
@@ -331,7 +343,14 @@ fn height_without(
             .iter()
             .filter_map(|&i| d1.points().get(i))
             .max_by(|a, b| a.z.total_cmp(&b.z));
-        if top.is_some_and(|p| theirs(p.x as f64, p.y as f64)) {
+        let bottom_z = c
+            .indices
+            .iter()
+            .filter_map(|&i| d1.points().get(i))
+            .map(|p| p.z as f64)
+            .min_by(f64::total_cmp);
+        let floats_above = matches!((bottom_z, stem_top_z_m), (Some(b), Some(s)) if b > s);
+        if floats_above || top.is_some_and(|p| theirs(p.x as f64, p.y as f64)) {
             for &i in &c.indices {
                 if let Some(s) = skip.get_mut(i) {
                     *s = true;
@@ -546,7 +565,8 @@ mod tests {
     }
 
     /// `height_own_m`: a set-aside leaf topping out on the neighbour's side leaves the maximum;
-    /// one topping out on this plant's side does not; the root stays the floor.
+    /// one topping out on this plant's side does not, unless it floats wholly above the stem's
+    /// top; the root stays the floor.
     #[test]
     fn height_without_the_set_aside_leaves() {
         use nalgebra::Point3;
@@ -571,9 +591,10 @@ mod tests {
             extent_m: [0.0; 3],
         };
         let nb = [[0.0, 0.2]];
-        let all = height_without(&cloud, &map, &[], &d1, &nb).unwrap();
+        let top = Some(0.50);
+        let all = height_without(&cloud, &map, &[], &d1, &nb, top).unwrap();
         assert!((all.height_m - 0.70).abs() < 1e-6, "{all:?}");
-        let own = height_without(&cloud, &map, std::slice::from_ref(&leaf), &d1, &nb).unwrap();
+        let own = height_without(&cloud, &map, std::slice::from_ref(&leaf), &d1, &nb, top).unwrap();
         assert!((own.height_m - 0.50).abs() < 1e-6, "{own:?}");
         assert!((own.top_z_m - 0.50).abs() < 1e-6, "{own:?}");
         // eta against the own top: a stem reaching 0.45 of a plant whose own top is 0.50.
@@ -581,15 +602,28 @@ mod tests {
         assert!((eta - 0.9).abs() < 1e-6, "{eta}");
         assert!((eta_against(0.45, 0.0, all.top_z_m).unwrap() - 0.45 / 0.70).abs() < 1e-6);
         assert_eq!(eta_against(0.45, 0.5, 0.5), None);
-        // The same leaf on this plant's side of the gap (the neighbour far behind) still counts.
-        let far = height_without(
-            &cloud,
-            &map,
-            std::slice::from_ref(&leaf),
-            &d1,
-            &[[0.0, 0.5]],
+        // The same leaf on this plant's side of the gap (the neighbour far behind) still counts
+        // while it reaches below the stem's top (an own apex leaf the rule set aside) ...
+        let far = |stem_top_z_m| {
+            height_without(
+                &cloud,
+                &map,
+                std::slice::from_ref(&leaf),
+                &d1,
+                &[[0.0, 0.5]],
+                stem_top_z_m,
+            )
+            .unwrap()
+            .height_m
+        };
+        assert!((far(Some(0.70)) - 0.70).abs() < 1e-6);
+        assert!((far(None) - 0.70).abs() < 1e-6);
+        // ... but not when it floats wholly above it (the stem top at 0.50): a far-side leaf
+        // reaching over this plant's top.
+        assert!((far(top) - 0.50).abs() < 1e-6);
+        assert_eq!(
+            height_without(&cloud, &[u32::MAX; 5], &[], &d1, &nb, top),
+            None
         );
-        assert!((far.unwrap().height_m - 0.70).abs() < 1e-6);
-        assert_eq!(height_without(&cloud, &[u32::MAX; 5], &[], &d1, &nb), None);
     }
 }

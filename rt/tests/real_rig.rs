@@ -227,6 +227,9 @@ fn the_real_camera_path_phenotypes_a_simulated_plant() {
     // every colour frame is a render of the world: 15 fps keeps that to a fraction of a core
     // (the ArUco thread detects at 2 x detection_hz = 6 Hz either way)
     cfg.camera.fps = 15;
+    // the thesis's sweep (~4.8 deg/s over 180 deg) is 37 s of each marker search; at 3x the
+    // ArUco thread still sees the board in ~20 frames of the sweep, and CI waits a minute less
+    cfg.localization.sweep_speed_frac = 0.09;
     cfg.sim.seed = 2;
     cfg.mission.max_plants = 1;
     // RR_CLOUDS=1 keeps the run's PLY clouds (under target/tmp) for a look at what was measured
@@ -294,11 +297,15 @@ fn the_real_camera_path_phenotypes_a_simulated_plant() {
         .clamp(-1.0, 1.0)
         .acos()
         .to_degrees();
-    assert!(tilt_deg < 0.6, "plant frame tilted {tilt_deg:.2} deg");
+    // Measured over 12 runs: 0.1-0.4 deg after the usual two relocations, 0.62 deg once when the
+    // first stop needed none (a busier machine, a different closer view of the one 10 cm
+    // marker); a wrong corner order, colour intrinsics or extrinsic tilts it by degrees.
+    assert!(tilt_deg < 1.0, "plant frame tilted {tilt_deg:.2} deg");
     // Heights measured here (2-core VM, 5 runs): 0.6067, 0.6076, 0.6082, 0.6087 m and once
     // 0.671 m for the world's 0.607 m — a leaf of the far-side plant above this one's top that
     // the neighbour-leaf rule kept in that run's cloud (the Stage-1 views see it at 0.659 m in
-    // every run; real-time stop positions change the cloud a little). So the bound catches a
+    // every run; real-time stop positions change the cloud a little). With the 3x sweep (6 runs):
+    // 0.6052-0.6089 m and once 0.633 m. So the bound catches a
     // broken camera path (depth scale, frames, board pose), not the segmentation's accuracy,
     // which the simulated rows measure (rt/tests/sim_row.rs).
     let h = p.height_m.unwrap();

@@ -650,9 +650,21 @@ pub fn render(a: &AuditReport) -> String {
             );
         }
     }
-    if !a.faults.is_empty() {
+    // The mission's counters are faults; `driver.name` entries are the drivers' own counters,
+    // which also count activity (frames, polls) and hold gauges (`*_last`, `*_max`).
+    let (driver, mission): (Vec<_>, Vec<_>) = a.faults.iter().partition(|(k, _)| k.contains('.'));
+    if !mission.is_empty() {
         let _ = writeln!(s, "faults:");
-        for (k, v) in &a.faults {
+        for (k, v) in mission {
+            let _ = writeln!(s, "  {k}: {v}");
+        }
+    }
+    if !driver.is_empty() {
+        let _ = writeln!(
+            s,
+            "driver counters (faults, activity and *_last / *_max gauges):"
+        );
+        for (k, v) in driver {
             let _ = writeln!(s, "  {k}: {v}");
         }
     }
@@ -943,6 +955,21 @@ mod tests {
         assert_eq!(a.faults["watchdog_trips"], 2);
         assert_eq!(a.violations.len(), 2, "{:?}", a.violations);
         assert!((a.mission_s - 2.0).abs() < 1e-9);
+        // A driver's own counters (activity, gauges) are listed apart from the mission's faults.
+        let mut recs = recs;
+        recs.push(Record::DriverCounters(rt::flightlog::DriverCounters {
+            t: Duration::from_secs(2),
+            driver: "aruco".into(),
+            counters: vec![("detect_us_max".into(), 9000), ("frames".into(), 40)],
+        }));
+        let text = render(&audit(&recs, &[], &cfg, 0, 1.25));
+        let at = |needle: &str| {
+            text.find(needle)
+                .unwrap_or_else(|| panic!("{needle}: {text}"))
+        };
+        assert!(at("faults:") < at("watchdog_trips: 2"));
+        assert!(at("watchdog_trips: 2") < at("driver counters"));
+        assert!(at("driver counters") < at("aruco.detect_us_max: 9000"));
     }
 
     #[test]

@@ -307,9 +307,21 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             );
         }
     }
-    if !run.faults.is_empty() {
+    // Mission counters are faults; `driver.name` entries are each driver's own counters, which
+    // also count activity (frames, polls) and hold gauges (`*_last`, `*_max`).
+    let (driver, mission): (Vec<_>, Vec<_>) = run.faults.iter().partition(|(k, _)| k.contains('.'));
+    if !mission.is_empty() {
         let _ = writeln!(s, "\n## Faults\n");
-        for (k, v) in &run.faults {
+        for (k, v) in mission {
+            let _ = writeln!(s, "- {k}: {v}");
+        }
+    }
+    if !driver.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## Driver counters\n\nFaults, activity and gauges (`*_last`, `*_max`) per driver.\n"
+        );
+        for (k, v) in driver {
             let _ = writeln!(s, "- {k}: {v}");
         }
     }

@@ -113,7 +113,12 @@ fn run_report(plants: Vec<PlantReport>) -> RunReport {
         accuracy: AccuracySummary::compute(&plants, 0.85),
         plants,
         timing: Some(TimingReport::from_histograms(&t)),
-        faults: [("watchdog_trips".to_string(), 1u64)].into_iter().collect(),
+        faults: [
+            ("watchdog_trips".to_string(), 1u64),
+            ("aruco.detect_us_max".to_string(), 9000),
+        ]
+        .into_iter()
+        .collect(),
         ended: "end_of_row".into(),
     }
 }
@@ -151,6 +156,16 @@ fn report_files_and_figures_are_written() {
         "{md}"
     );
     assert!(md.contains("| 0/1/1 |"), "views s1/s2/top: {md}");
+    // mission faults and a driver's own counters (a gauge here) are listed apart
+    let (faults, drivers) = (
+        md.find("## Faults").expect("faults"),
+        md.find("## Driver counters").expect("driver counters"),
+    );
+    let (trips, gauge) = (
+        md.find("- watchdog_trips: 1").unwrap(),
+        md.find("- aruco.detect_us_max: 9000").unwrap(),
+    );
+    assert!(faults < trips && trips < drivers && drivers < gauge, "{md}");
     assert!(
         md.contains("- overhead view: camera (0.00, -0.10, 0.82) m (900 pts)"),
         "{md}"

@@ -650,9 +650,7 @@ pub fn render(a: &AuditReport) -> String {
             );
         }
     }
-    // The mission's counters are faults; `driver.name` entries are the drivers' own counters,
-    // which also count activity (frames, polls) and hold gauges (`*_last`, `*_max`).
-    let (driver, mission): (Vec<_>, Vec<_>) = a.faults.iter().partition(|(k, _)| k.contains('.'));
+    let (mission, driver) = rt::report::split_driver_counters(&a.faults);
     if !mission.is_empty() {
         let _ = writeln!(s, "faults:");
         for (k, v) in mission {

@@ -307,9 +307,7 @@ pub fn render(run: &RunReport, figures: &[String]) -> String {
             );
         }
     }
-    // Mission counters are faults; `driver.name` entries are each driver's own counters, which
-    // also count activity (frames, polls) and hold gauges (`*_last`, `*_max`).
-    let (driver, mission): (Vec<_>, Vec<_>) = run.faults.iter().partition(|(k, _)| k.contains('.'));
+    let (mission, driver) = super::split_driver_counters(&run.faults);
     if !mission.is_empty() {
         let _ = writeln!(s, "\n## Faults\n");
         for (k, v) in mission {

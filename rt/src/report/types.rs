@@ -294,8 +294,19 @@ pub struct RunReport {
     pub plants: Vec<PlantReport>,
     pub accuracy: Option<AccuracySummary>,
     pub timing: Option<TimingReport>,
-    /// Every counted fault of the run.
+    /// Every counted fault of the run: the mission's counters and, named `driver.counter`, the
+    /// drivers' own ([`split_driver_counters`]).
     pub faults: BTreeMap<String, u64>,
     /// How the mission ended.
     pub ended: String,
 }
+
+/// `(mission, driver)` entries of a run's `faults` map: the mission's counters are faults;
+/// `driver.counter` entries are each driver's own counters, which also count activity (frames,
+/// polls) and hold gauges (`*_last`, `*_max`). For listings that keep the two apart.
+pub fn split_driver_counters(faults: &BTreeMap<String, u64>) -> (CounterList<'_>, CounterList<'_>) {
+    faults.iter().partition(|(k, _)| !k.contains('.'))
+}
+
+/// Named counters borrowed from a run's `faults` map.
+pub type CounterList<'a> = Vec<(&'a String, &'a u64)>;

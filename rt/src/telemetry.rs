@@ -78,6 +78,12 @@ pub enum Note {
         candidates: u16,
         reachable: u8,
     },
+    /// The straight joint path to view `view` (Stage 1 index / Stage 2 target) leaves the
+    /// envelope but both legs through the search pose `q_init` clear it: the arm goes there
+    /// first (`Mission::move_to_view`).
+    ViaSearchPose {
+        view: u16,
+    },
 }
 
 /// One telemetry record.

@@ -207,3 +207,56 @@ fn overhead_views_come_last_and_add_hidden_nodes() {
     eprintln!("true nodes in the merged clouds: {seen_off} -> {seen_on}");
     assert!(seen_on > seen_off, "the overhead view found no hidden node");
 }
+
+/// Stage 1's lowest head-on view (h = 0.2 m) is reached on seed 7's first plant only in an arm
+/// configuration whose straight joint path from the closer view sweeps the tool through the
+/// `ugv_body` keep-out box (it was skipped, `EnvelopeSkip`, on 70 of 160 simulated plants).
+/// The mission goes through the search pose `q_init` instead (`ViaSearchPose`): the view is
+/// captured and nothing was refused by the envelope.
+#[test]
+fn the_low_head_on_view_is_reached_through_the_search_pose() {
+    use rt::flightlog::{FlightLogReader, Record};
+    use rt::queues::Stage;
+    use rt::telemetry::{Note, Telemetry};
+    // The default row's camera (the small test row's stops put every plant abeam, where the
+    // view is reached straight).
+    let mut cfg = rt::config::Config::default();
+    cfg.sim.seed = 7;
+    cfg.sim.plants = 1;
+    cfg.mission.max_plants = 1;
+    cfg.mission.write_clouds = false;
+    cfg.executor.rt.sched_fifo = false;
+    cfg.executor.rt.mlockall = false;
+    let res = common::run_quiet(cfg, common::out_dir("via-q-init"), None);
+    let r = &res.records[0];
+    assert_eq!(r.status, PlantStatus::Done);
+    let low = r
+        .views
+        .iter()
+        .find(|v| v.stage == Stage::Stage1 && v.index == 0)
+        .expect("Stage-1 view 0 captured");
+    assert!(
+        (low.t_p_c[2] - 0.2).abs() < 0.01,
+        "camera z {}",
+        low.t_p_c[2]
+    );
+    assert!(low.n_filtered > 0);
+    let log = FlightLogReader::read_all(&res.log_path).unwrap();
+    let notes: Vec<Note> = log
+        .records
+        .iter()
+        .filter_map(|rec| match rec {
+            Record::Telemetry(Telemetry::Phase { note, .. }) => Some(*note),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        notes.contains(&Note::ViaSearchPose { view: 0 }),
+        "{notes:?}"
+    );
+    assert!(
+        !notes.contains(&Note::EnvelopeSkip { view: 0 }),
+        "{notes:?}"
+    );
+    assert_eq!(res.report.faults["safety_refusals"], 0);
+}

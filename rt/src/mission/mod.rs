@@ -98,6 +98,17 @@ const ODOM_HIST: usize = 128;
 /// Overshoot of a marker's stop point beyond which the UGV backs up to it, m.
 const REVERSE_TOLERANCE_M: f64 = 0.03;
 
+/// What [`Mission::move_to_view`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ViewMove {
+    /// The move (straight, or its first leg to the search pose) was commanded.
+    Commanded,
+    /// The envelope passed the plan but the command was refused (SafeStop entered).
+    Refused,
+    /// Neither way clears the envelope: the view is skipped.
+    OutsideEnvelope,
+}
+
 /// The row mission.
 pub struct Mission {
     p: MissionParams,
@@ -187,6 +198,9 @@ pub struct Mission {
     overhead_planned: bool,
     /// `targets` are the overhead views: when they are done, segment (no further round).
     overhead_visiting: bool,
+    /// The view's joints and speed while the arm first goes to the search pose
+    /// ([`Self::move_to_view`]); any phase but a view move drops it.
+    via_target: Option<(Joints, f64)>,
     // safe stop
     safe_cause: SafeCause,
     fault_clear_since: Option<Duration>,
@@ -265,6 +279,7 @@ impl Mission {
             target_i: 0,
             overhead_planned: false,
             overhead_visiting: false,
+            via_target: None,
             safe_cause: SafeCause::Fault,
             fault_clear_since: None,
             tripped: None,
@@ -300,6 +315,9 @@ impl Mission {
         let g = self.phase.group() as usize;
         if let Some(c) = &mut self.cur {
             c.phase_ms[g] += spent;
+        }
+        if !matches!(phase, Phase::Stage1Move | Phase::Stage2Move) {
+            self.via_target = None;
         }
         self.phase = phase;
         self.phase_since = now;
@@ -412,6 +430,47 @@ impl Mission {
 
     /// `true` once the last move completed and the arm has been still for `settle`.
     /// Handles the motion timeout.
+    /// Starts the move to a view's joints `q` (Stage 1 head-on view or Stage 2 / overhead
+    /// target `view`): straight there when the joint path clears the envelope; otherwise, when
+    /// both legs through the search pose `q_init` clear it, to `q_init` first (noted
+    /// `ViaSearchPose`; the Stage-1/2 move phase then commands the view's own leg). Not in the
+    /// thesis: with the camera low beside the plant (Stage 1's h = 0.2 m view) the TM5-900's
+    /// nearest solution is a different arm configuration, and the straight joint path to it from
+    /// the closer view sweeps the tool through `ugv_body` (70 of 160 simulated plants lost that
+    /// view).
+    fn move_to_view(
+        &mut self,
+        now: Duration,
+        io: &mut Io,
+        q: Joints,
+        speed: f64,
+        view: u16,
+    ) -> ViewMove {
+        let from = self.q_now();
+        let done = |ok: bool| {
+            if ok {
+                ViewMove::Commanded
+            } else {
+                ViewMove::Refused
+            }
+        };
+        if self.env.check_arm_move(&from, &q, speed).is_ok() {
+            return done(self.command_move(now, io, q, speed));
+        }
+        let home = self.p.q_init;
+        if self.env.check_arm_move(&from, &home, speed).is_err()
+            || self.env.check_arm_move(&home, &q, speed).is_err()
+        {
+            return ViewMove::OutsideEnvelope;
+        }
+        self.note(now, io, Note::ViaSearchPose { view });
+        let ok = self.command_move(now, io, home, speed);
+        if ok {
+            self.via_target = Some((q, speed));
+        }
+        done(ok)
+    }
+
     fn move_settled(&mut self, now: Duration, io: &mut Io) -> bool {
         let done = self
             .arm
@@ -1033,13 +1092,18 @@ impl Mission {
             }
             Phase::Stage1Plan => self.on_stage1_plan(now, io),
             Phase::Stage1Move | Phase::Stage2Move => {
-                if self.move_settled(now, io) && self.request_capture(now, io) {
-                    let next = if self.phase == Phase::Stage1Move {
-                        Phase::Stage1Capture
-                    } else {
-                        Phase::Stage2Capture
-                    };
-                    self.enter(now, io, next, Note::None);
+                if self.move_settled(now, io) {
+                    if let Some((q, speed)) = self.via_target.take() {
+                        // At the search pose: the view's own leg (command_move checks it again).
+                        self.command_move(now, io, q, speed);
+                    } else if self.request_capture(now, io) {
+                        let next = if self.phase == Phase::Stage1Move {
+                            Phase::Stage1Capture
+                        } else {
+                            Phase::Stage2Capture
+                        };
+                        self.enter(now, io, next, Note::None);
+                    }
                 }
             }
             Phase::Stage1Capture | Phase::Stage2Capture => self.on_capture(now, io),
@@ -1669,15 +1733,15 @@ impl Mission {
                 exhausted: true, ..
             } => self.end_stage1(now, io, false),
             Payload::HeadOn { q: Some(q), .. } => {
-                let from = self.q_now();
-                let speed = self.p.move_speed_frac;
-                if self.env.check_arm_move(&from, &q, speed).is_err() {
-                    let v = self.view_index;
-                    self.note(now, io, Note::EnvelopeSkip { view: v });
-                    self.view_index += 1;
-                    self.plan_head_on(now, io);
-                } else if self.command_move(now, io, q, speed) {
-                    self.enter(now, io, Phase::Stage1Move, Note::None);
+                let v = self.view_index;
+                match self.move_to_view(now, io, q, self.p.move_speed_frac, v) {
+                    ViewMove::Commanded => self.enter(now, io, Phase::Stage1Move, Note::None),
+                    ViewMove::Refused => {}
+                    ViewMove::OutsideEnvelope => {
+                        self.note(now, io, Note::EnvelopeSkip { view: v });
+                        self.view_index += 1;
+                        self.plan_head_on(now, io);
+                    }
                 }
             }
             _ => {
@@ -1925,16 +1989,18 @@ impl Mission {
         let speed = self.p.move_speed_frac;
         while self.target_i < self.targets.len() {
             let q = self.targets[self.target_i].0;
-            let from = self.q_now();
-            if self.env.check_arm_move(&from, &q, speed).is_ok() {
-                if self.command_move(now, io, q, speed) {
-                    self.enter(now, io, Phase::Stage2Move, Note::None);
-                }
-                return;
-            }
             let v = self.target_i as u16;
-            self.note(now, io, Note::EnvelopeSkip { view: v });
-            self.target_i += 1;
+            match self.move_to_view(now, io, q, speed, v) {
+                ViewMove::Commanded => {
+                    self.enter(now, io, Phase::Stage2Move, Note::None);
+                    return;
+                }
+                ViewMove::Refused => return,
+                ViewMove::OutsideEnvelope => {
+                    self.note(now, io, Note::EnvelopeSkip { view: v });
+                    self.target_i += 1;
+                }
+            }
         }
         if self.overhead_visiting {
             // The overhead views are the last views of the plant.

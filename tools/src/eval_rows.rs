@@ -22,6 +22,13 @@ pub struct Args {
     /// Absolute height error (m) above which a plant is listed as an outlier.
     #[arg(long, default_value_t = 0.02)]
     pub outlier_m: f64,
+    /// Re-segment every plant's merged cloud (its `clouds/plantNN_truth.ply`) with this rt
+    /// config's `[planner.*]` parameters, as `eval-seg` does, and pool those node, leaf and
+    /// organ figures instead of the run's (heights and eta_sp stay as the run measured them).
+    /// Segmentation does not steer the mission, so this is the run's result under other
+    /// segmentation settings, in seconds instead of a re-run.
+    #[arg(long, value_name = "CONFIG")]
+    pub resegment: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -33,7 +40,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .with_context(|| format!("{}: not a phenobot report.json", path.display()))?;
         reports.push((path.display().to_string(), r));
     }
-    let p = pool(&reports, a.eta_sp_th, a.outlier_m)?;
+    let preds = match &a.resegment {
+        None => None,
+        Some(cfg) => {
+            let acfg = crate::eval_seg::analyze_config_of(cfg)?;
+            let mut all: Predictions = Vec::new();
+            for (name, r) in &mut reports {
+                let dir = Path::new(name.as_str()).parent().unwrap_or(Path::new("."));
+                let mut row = Vec::new();
+                for p in r.plants.iter_mut() {
+                    row.push(match p.truth {
+                        Some(_) => Some(
+                            resegment(dir, p, &acfg)
+                                .with_context(|| format!("{name}: {}", p.id))?,
+                        ),
+                        None => None,
+                    });
+                }
+                all.push(row);
+            }
+            Some(all)
+        }
+    };
+    let p = pool(&reports, a.eta_sp_th, a.outlier_m, preds.as_ref())?;
     println!("{}", p.json);
     eprintln!("{}", p.line);
     Ok(())
@@ -45,16 +74,18 @@ pub struct Pooled {
     pub line: String,
 }
 
-/// Pools the plants with ground truth of `reports` (`(name, report)`).
+/// Pools the plants with ground truth of `reports` (`(name, report)`); the node errors are
+/// matched against `preds` (`--resegment`) where given, else against the runs' `organs` clouds.
 pub fn pool(
     reports: &[(String, RunReport)],
     eta_sp_th: f64,
     outlier_m: f64,
+    preds: Option<&Predictions>,
 ) -> anyhow::Result<Pooled> {
     let mut with: Vec<(Option<u64>, &PlantReport)> = Vec::new();
     let mut rows = Vec::new();
     let mut node_errors = NodeErrors::default();
-    for (name, r) in reports {
+    for (ri, (name, r)) in reports.iter().enumerate() {
         let dir = Path::new(name).parent().unwrap_or(Path::new("."));
         let row = AccuracySummary::compute(&r.plants, eta_sp_th);
         rows.push(json!({
@@ -62,8 +93,14 @@ pub fn pool(
             "nodes_exact_frac": row.as_ref().and_then(|s| s.nodes_exact_frac),
             "median_height_error_m": row.as_ref().and_then(|s| s.median_height_error_m),
         }));
-        for p in r.plants.iter().filter(|p| p.truth.is_some()) {
-            node_errors.add(dir, p);
+        for (pi, p) in r
+            .plants
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.truth.is_some())
+        {
+            let pred = preds.and_then(|x| x.get(ri)?.get(pi)?.as_ref());
+            node_errors.add(dir, p, pred);
             with.push((r.seed, p));
         }
     }
@@ -125,6 +162,47 @@ pub fn pool(
     Ok(Pooled { json, line })
 }
 
+/// Per report, per plant: the `(labels, instances)` of a `--resegment` analysis of its merged
+/// cloud (`None`: the plant has no truth).
+type Predictions = Vec<Vec<Option<(Vec<u8>, Vec<u32>)>>>;
+
+/// `--resegment`: replaces `p`'s node count, leaf count, organ accuracy and node organs by those
+/// of a fresh analysis of its merged truth cloud; returns that analysis' labels and instances
+/// (the run's own `organs` cloud is left as it is).
+fn resegment(
+    dir: &Path,
+    p: &mut PlantReport,
+    acfg: &planner::plant::pipeline::AnalyzeConfig,
+) -> anyhow::Result<(Vec<u8>, Vec<u32>)> {
+    let Some(truth) = find_cloud(dir, p, "truth") else {
+        anyhow::bail!("no truth cloud (run with mission.write_clouds)");
+    };
+    let cloud =
+        planner::io::read_cloud_file(&truth).with_context(|| truth.display().to_string())?;
+    let rep = planner::plant::pipeline::analyze(&cloud, acfg);
+    let t_labels = cloud
+        .labels()
+        .with_context(|| format!("{}: no label column", truth.display()))?;
+    let correct = t_labels
+        .iter()
+        .zip(&rep.labels)
+        .filter(|(t, q)| crate::eval_seg::class_index(**t) == crate::eval_seg::class_index(**q))
+        .count();
+    p.nodes = Some(rep.nodes as u32);
+    p.leaf_count = Some(rep.leaves.len() as u32);
+    p.organ_accuracy = (!t_labels.is_empty()).then(|| correct as f64 / t_labels.len() as f64);
+    p.node_organs = rep.node_organs;
+    Ok((rep.labels, rep.instances))
+}
+
+/// The run's `plantNN_<kind>.ply` of `p` (listed in its `clouds`), under `dir`.
+fn find_cloud(dir: &Path, p: &PlantReport, kind: &str) -> Option<PathBuf> {
+    p.clouds
+        .iter()
+        .find(|c| c.ends_with(&format!("_{kind}.ply")))
+        .map(|c| dir.join(c))
+}
+
 /// Where the node counts go wrong, pooled over plants: [`crate::eval_seg::node_agreement`] of
 /// each plant's `node_organs` on its `organs` cloud against the simulator's per-point organ
 /// instances in its `truth` cloud (same points, same order). Errors of opposite sign cancel in
@@ -151,27 +229,30 @@ struct NodeErrors {
 }
 
 impl NodeErrors {
-    fn add(&mut self, dir: &Path, p: &PlantReport) {
-        let find = |kind: &str| {
-            p.clouds
-                .iter()
-                .find(|c| c.ends_with(&format!("_{kind}.ply")))
-                .map(|c| dir.join(c))
-        };
-        let (Some(truth), Some(organs)) = (find("truth"), find("organs")) else {
-            self.skipped += 1;
-            return;
-        };
-        let (Ok(t), Ok(o)) = (
-            planner::io::read_cloud_file(&truth),
-            planner::io::read_cloud_file(&organs),
-        ) else {
-            self.skipped += 1;
-            return;
-        };
-        let (Some(tl), Some(ti), Some(ol), Some(oi)) =
-            (t.labels(), t.instances(), o.labels(), o.instances())
+    /// Matches `p`'s counted nodes against its truth cloud: the predicted labels / instances of
+    /// `pred` (`--resegment`), else of the run's `organs` cloud.
+    fn add(&mut self, dir: &Path, p: &PlantReport, pred: Option<&(Vec<u8>, Vec<u32>)>) {
+        let Some(Ok(t)) = find_cloud(dir, p, "truth").map(|f| planner::io::read_cloud_file(&f))
         else {
+            self.skipped += 1;
+            return;
+        };
+        let organs = match pred {
+            Some(_) => None,
+            None => match find_cloud(dir, p, "organs").map(|f| planner::io::read_cloud_file(&f)) {
+                Some(Ok(o)) => Some(o),
+                _ => {
+                    self.skipped += 1;
+                    return;
+                }
+            },
+        };
+        let predicted = match (pred, &organs) {
+            (Some((l, i)), _) => Some((l.as_slice(), i.as_slice())),
+            (None, Some(o)) => o.labels().zip(o.instances()),
+            (None, None) => None,
+        };
+        let (Some(tl), Some(ti), Some((ol, oi))) = (t.labels(), t.instances(), predicted) else {
             self.skipped += 1;
             return;
         };
@@ -268,7 +349,7 @@ mod tests {
             row(1, vec![a, b]),
             row(2, vec![plant("a", 7, 7, 0.497), no_truth]),
         ];
-        let p = pool(&rows, 0.85, 0.02).unwrap();
+        let p = pool(&rows, 0.85, 0.02, None).unwrap();
         assert_eq!(
             (&p.json["eta_sp_ok"], &p.json["eta_sp_all_points_ok"]),
             (&2.into(), &1.into())
@@ -285,7 +366,7 @@ mod tests {
         let out = p.json["height_outliers"].as_array().unwrap();
         assert_eq!(out.len(), 1);
         assert_eq!(out[0]["plant"], "b");
-        assert!(pool(&[row(3, vec![])], 0.85, 0.02).is_err());
+        assert!(pool(&[row(3, vec![])], 0.85, 0.02, None).is_err());
     }
 
     /// Node errors from a run folder's clouds: a plant whose truth has stem 1000, nodes 1001
@@ -336,7 +417,8 @@ mod tests {
         let mut r = row(1, vec![p]).1;
         r.plants.push(plant("b", 2, 2, 0.5)); // no clouds: skipped
         let report = dir.join("report.json").display().to_string();
-        let got = pool(&[(report, r)], 0.85, 0.02).unwrap();
+        let rows = [(report, r)];
+        let got = pool(&rows, 0.85, 0.02, None).unwrap();
         let e = &got.json["node_errors"];
         assert_eq!(e["plants"], 1, "{e}");
         assert_eq!(e["clean"], 0, "exact, but one foreign and one unseen: {e}");
@@ -351,6 +433,18 @@ mod tests {
             (&0.into(), &0.into(), &1.into()),
             "{e}"
         );
+        // `--resegment`: the same labels given as predictions, the organs cloud gone: the same
+        // errors (without predictions that plant is now skipped).
+        std::fs::remove_file(dir.join("clouds/plant00_organs.ply")).unwrap();
+        let skipped = pool(&rows, 0.85, 0.02, None).unwrap();
+        assert_eq!(skipped.json["node_errors"]["plants"], 0);
+        let pred = (
+            pts.iter().map(|p| p.2).collect::<Vec<_>>(),
+            pts.iter().map(|p| p.3).collect::<Vec<_>>(),
+        );
+        let preds: Predictions = vec![vec![Some(pred), None]];
+        let again = pool(&rows, 0.85, 0.02, Some(&preds)).unwrap();
+        assert_eq!(again.json["node_errors"], got.json["node_errors"]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -31,19 +31,36 @@ const CLASSES: [(&str, u8); 4] = [
     ("leaf", LABEL_LEAF),
 ];
 
-fn class_index(l: u8) -> usize {
+pub(crate) fn class_index(l: u8) -> usize {
     CLASSES.iter().position(|c| c.1 == l).unwrap_or(0)
 }
 
-pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = rt::config::load(&a.config).with_context(|| format!("{}", a.config.display()))?;
+/// The analysis `eval-seg` (and `eval-rows --resegment`) runs on a saved merged cloud: the
+/// run's, without the distance / colour / box filter (the cloud was filtered when it was
+/// merged).
+pub fn resegment_config(
+    analyze: &planner::plant::pipeline::AnalyzeConfig,
+) -> planner::plant::pipeline::AnalyzeConfig {
+    let mut acfg = analyze.clone();
+    acfg.filter = None;
+    acfg
+}
+
+/// The `[planner.*]` analysis of the rt config file `path`, for [`resegment_config`].
+pub fn analyze_config_of(
+    path: &std::path::Path,
+) -> anyhow::Result<planner::plant::pipeline::AnalyzeConfig> {
+    let cfg = rt::config::load(path).with_context(|| format!("{}", path.display()))?;
     let settings = rt::setup::planner_settings(&cfg, Isometry3::identity(), None, true, true);
+    Ok(resegment_config(&settings.analyze))
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let acfg = analyze_config_of(&a.config)?;
     let cloud = read_cloud_file(&a.cloud).with_context(|| format!("{}", a.cloud.display()))?;
     let Some(truth) = cloud.labels().map(|l| l.to_vec()) else {
         bail!("{}: no `label` column", a.cloud.display());
     };
-    let mut acfg = settings.analyze.clone();
-    acfg.filter = None;
     let rep = analyze(&cloud, &acfg);
     // confusion[truth][predicted], in full-resolution points.
     let mut confusion = [[0u64; 4]; 4];

@@ -428,8 +428,6 @@ impl Mission {
         true
     }
 
-    /// `true` once the last move completed and the arm has been still for `settle`.
-    /// Handles the motion timeout.
     /// Starts the move to a view's joints `q` (Stage 1 head-on view or Stage 2 / overhead
     /// target `view`): straight there when the joint path clears the envelope; otherwise, when
     /// both legs through the search pose `q_init` clear it, to `q_init` first (noted
@@ -471,6 +469,8 @@ impl Mission {
         done(ok)
     }
 
+    /// `true` once the last move completed and the arm has been still for `settle`.
+    /// Handles the motion timeout.
     fn move_settled(&mut self, now: Duration, io: &mut Io) -> bool {
         let done = self
             .arm

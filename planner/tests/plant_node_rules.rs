@@ -442,3 +442,30 @@ fn a_floating_blade_cut_by_a_hidden_strip_is_one_node() {
     wide.node_blade_max_width_m = 1.0;
     assert_eq!(segment(pts, &st, &wide).nodes(), 1);
 }
+
+/// `neighbour_above_top_m`: a blade floating 0.14 m over the top of a 0.5 m stem, touching no
+/// petiole (a taller far-side plant's leaf reaching across), is set aside as the neighbour's
+/// with the rule and counted as a node without it; a blade 3 cm over the top (an own top leaf
+/// whose petiole was hidden) is counted either way.
+#[test]
+fn a_blade_floating_far_above_the_stem_top_is_the_neighbours() {
+    let cfg = SegmentConfig {
+        neighbour_stems_xy_m: vec![[0.0, 0.20]],
+        neighbour_above_top_m: 0.08,
+        ..SegmentConfig::default()
+    };
+    let mut off = cfg.clone();
+    off.neighbour_above_top_m = 0.0;
+    for (z, theirs) in [(0.64f32, true), (0.53, false)] {
+        let mut pts = Vec::new();
+        let st = stem(&mut pts);
+        // beside the axis (x = 5 cm) so it is not a stem piece; flat, so no droop cue holds
+        disc(&mut pts, 0.05, 0.0, z, 0.04);
+        let with = segment(pts.clone(), &st, &cfg);
+        let without = segment(pts, &st, &off);
+        assert_eq!(without.neighbour_leaves.len(), 0, "z {z}");
+        assert_eq!(without.nodes(), 1, "z {z}");
+        assert_eq!(with.neighbour_leaves.len(), usize::from(theirs), "z {z}");
+        assert_eq!(with.nodes(), usize::from(!theirs), "z {z}");
+    }
+}

@@ -245,6 +245,7 @@ pub fn planner_settings(
         a.segment.neighbour_stems_xy_m = g.neighbour_stems_xy_m.clone();
         a.segment.neighbour_opposed_droop = g.neighbour_opposed_droop;
         a.segment.neighbour_steeper_droop = g.neighbour_steeper_droop;
+        a.segment.neighbour_above_top_m = g.neighbour_above_top_m;
         a.segment.axis_stem_m = g.axis_stem_m;
         a.segment.axis_stem_max_cross_m = g.axis_stem_max_cross_m;
         a.segment.axis_stem_min_vertical = g.axis_stem_min_vertical;

@@ -100,6 +100,13 @@ pub struct SegmentConfig {
     /// ([`super::ownership::OwnershipCues::steeper_droop`]). A blade droops away from its own
     /// stem; one in front of ours slopes alike from both stems. 0 = off.
     pub neighbour_steeper_droop: f64,
+    /// With `neighbour_stems_xy_m`, not in the thesis: also give a neighbour the leaf clusters
+    /// (touching no petiole) whose lowest point lies more than this above the top of the stem
+    /// axis. A leaf hangs from a petiole that leaves the stem at a node below the apex, so a
+    /// blade floating that far over the stem top is a taller far-side plant's reaching across
+    /// (own top blades float up to 4 cm above it on the simulated rows; such a far-side leaf,
+    /// 14 cm). 0 = off.
+    pub neighbour_above_top_m: f64,
     /// Not in the thesis: stem stretches SEA left out (hidden in one view, found too short, or
     /// below its lowest start point) are recovered from the stem axis fitted to the SEA stem
     /// ([`NodeRule`] docs: per-height medians, from the root, held vertical above the top):
@@ -241,6 +248,7 @@ impl Default for SegmentConfig {
             neighbour_stems_xy_m: Vec::new(),
             neighbour_opposed_droop: false,
             neighbour_steeper_droop: 0.0,
+            neighbour_above_top_m: 0.0,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
@@ -281,6 +289,7 @@ impl SegmentConfig {
             node_join_m: self.node_join_m * k,
             node_pair_m: self.node_pair_m * k,
             node_blade_join_m: self.node_blade_join_m * k,
+            neighbour_above_top_m: self.neighbour_above_top_m * k,
             node_blade_max_width_m: self.node_blade_max_width_m * k,
             node_blade_max_rise_m: self.node_blade_max_rise_m * k,
             leaf_split_tol_m: self.leaf_split_tol_m * k,
@@ -631,7 +640,8 @@ fn split_blades(
 /// rule's link) are this plant's; the others are the neighbour's when they hang from behind
 /// ([`super::ownership::OwnershipCues::opposed_droop`] clear of the stem shell `r_pet_l`, with
 /// `neighbour_opposed_droop`) or, not attaching to the stem axis (`node_attach_m`), when both
-/// the near-edge and droop cues agree.
+/// the near-edge and droop cues agree, or (`neighbour_above_top_m`) when they float that far
+/// above the stem axis' top.
 fn neighbours_leaves(
     pts: &[nalgebra::Point3<f32>],
     axis: &StemAxis,
@@ -650,6 +660,17 @@ fn neighbours_leaves(
             });
             if touches_petiole {
                 return false;
+            }
+            if cfg.neighbour_above_top_m > 0.0 {
+                let lowest = c
+                    .indices
+                    .iter()
+                    .map(|&i| pts[i].z as f64)
+                    .filter(|z| z.is_finite())
+                    .fold(f64::INFINITY, f64::min);
+                if lowest.is_finite() && lowest > axis.top_z() + cfg.neighbour_above_top_m {
+                    return true;
+                }
             }
             let attached = axis
                 .attachment(pts, &c.indices, cfg.node_attach_m)
@@ -780,6 +801,11 @@ impl StemAxis {
             v.push([median(&mut c[0]), median(&mut c[1]), median(&mut c[2])]);
         }
         StemAxis(v)
+    }
+
+    /// Height of the top vertex (the root's, 0, without stem points).
+    fn top_z(&self) -> f64 {
+        self.0.last().map_or(0.0, |v| v[0])
     }
 
     /// Axis x/y at height `z` (linear between vertices, constant beyond).

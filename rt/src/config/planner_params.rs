@@ -284,6 +284,12 @@ pub struct SegmentationConfig {
     /// its under-count (blades of two nodes in one cluster) that they had offset. Off until
     /// that is fixed.
     pub neighbour_steeper_droop: f64,
+    /// With `neighbour_stems_xy_m`: a leaf cluster touching no petiole whose lowest point lies
+    /// more than this above the stem axis' top is a neighbour's (not in the thesis,
+    /// `planner::plant::segment::SegmentConfig::neighbour_above_top_m`). 0 = off. Measured
+    /// (`phenotool eval-rows --resegment`, seeds 1-20) at 0.04-0.10 m: one cluster of 160
+    /// plants moves (seed 12 plant 0: nodes 12 -> 11 = truth, height +152 -> +4 mm).
+    pub neighbour_above_top_m: f64,
     /// Stem stretches SEA left out: points within this horizontal distance of the stem axis
     /// whose neighbourhood is an upright tube are stem (not in the thesis,
     /// `planner::plant::segment::SegmentConfig::axis_stem_m`). 0 = off.
@@ -359,6 +365,7 @@ impl Default for SegmentationConfig {
             neighbour_stems_xy_m: vec![[0.0, 0.20]],
             neighbour_opposed_droop: true,
             neighbour_steeper_droop: 0.0,
+            neighbour_above_top_m: 0.08,
             axis_stem_m: 0.015,
             axis_stem_max_cross_m: 0.004,
             axis_stem_min_vertical: 0.8,
@@ -517,6 +524,7 @@ impl PlannerConfig {
             v.range_f("node_pair_m", s.node_pair_m, 0.0, 0.5);
             v.range_f("node_blade_join_m", s.node_blade_join_m, 0.0, 0.5);
             v.range_f("neighbour_steeper_droop", s.neighbour_steeper_droop, 0.0, 10.0);
+            v.range_f("neighbour_above_top_m", s.neighbour_above_top_m, 0.0, 2.0);
             v.positive_f("node_blade_max_width_m", s.node_blade_max_width_m, 2.0);
             v.positive_f("node_blade_max_rise_m", s.node_blade_max_rise_m, 2.0);
             v.range_f("leaf_split_tol_m", s.leaf_split_tol_m, 0.0, 0.5);

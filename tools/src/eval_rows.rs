@@ -183,14 +183,12 @@ fn resegment(
     let t_labels = cloud
         .labels()
         .with_context(|| format!("{}: no label column", truth.display()))?;
-    let correct = t_labels
-        .iter()
-        .zip(&rep.labels)
-        .filter(|(t, q)| crate::eval_seg::class_index(**t) == crate::eval_seg::class_index(**q))
-        .count();
+    let c = crate::eval_seg::confusion(t_labels, &rep.labels);
+    let total: u64 = c.iter().flatten().sum();
+    let correct: u64 = (0..4).map(|i| c[i][i]).sum();
     p.nodes = Some(rep.nodes as u32);
     p.leaf_count = Some(rep.leaves.len() as u32);
-    p.organ_accuracy = (!t_labels.is_empty()).then(|| correct as f64 / t_labels.len() as f64);
+    p.organ_accuracy = (total > 0).then(|| correct as f64 / total as f64);
     p.node_organs = rep.node_organs;
     Ok((rep.labels, rep.instances))
 }

@@ -31,28 +31,31 @@ const CLASSES: [(&str, u8); 4] = [
     ("leaf", LABEL_LEAF),
 ];
 
-pub(crate) fn class_index(l: u8) -> usize {
+fn class_index(l: u8) -> usize {
     CLASSES.iter().position(|c| c.1 == l).unwrap_or(0)
 }
 
 /// The analysis `eval-seg` (and `eval-rows --resegment`) runs on a saved merged cloud: the
-/// run's, without the distance / colour / box filter (the cloud was filtered when it was
-/// merged).
-pub fn resegment_config(
-    analyze: &planner::plant::pipeline::AnalyzeConfig,
-) -> planner::plant::pipeline::AnalyzeConfig {
-    let mut acfg = analyze.clone();
-    acfg.filter = None;
-    acfg
-}
-
-/// The `[planner.*]` analysis of the rt config file `path`, for [`resegment_config`].
+/// `[planner.*]` analysis of the rt config file `path`, without the distance / colour / box
+/// filter (the cloud was filtered when it was merged).
 pub fn analyze_config_of(
     path: &std::path::Path,
 ) -> anyhow::Result<planner::plant::pipeline::AnalyzeConfig> {
     let cfg = rt::config::load(path).with_context(|| format!("{}", path.display()))?;
     let settings = rt::setup::planner_settings(&cfg, Isometry3::identity(), None, true, true);
-    Ok(resegment_config(&settings.analyze))
+    let mut acfg = settings.analyze;
+    acfg.filter = None;
+    Ok(acfg)
+}
+
+/// `confusion[truth][predicted]` over the four classes, in points (labels outside them count
+/// as "other").
+pub(crate) fn confusion(truth: &[u8], predicted: &[u8]) -> [[u64; 4]; 4] {
+    let mut c = [[0u64; 4]; 4];
+    for (t, p) in truth.iter().zip(predicted) {
+        c[class_index(*t)][class_index(*p)] += 1;
+    }
+    c
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -62,11 +65,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         bail!("{}: no `label` column", a.cloud.display());
     };
     let rep = analyze(&cloud, &acfg);
-    // confusion[truth][predicted], in full-resolution points.
-    let mut confusion = [[0u64; 4]; 4];
-    for (t, p) in truth.iter().zip(rep.labels.iter()) {
-        confusion[class_index(*t)][class_index(*p)] += 1;
-    }
+    // in full-resolution points
+    let confusion = confusion(&truth, &rep.labels);
     let total: u64 = confusion.iter().flatten().sum();
     let correct: u64 = (0..4).map(|i| confusion[i][i]).sum();
     let rows: serde_json::Map<String, serde_json::Value> = CLASSES

@@ -338,18 +338,16 @@ fn height_without(
     };
     let mut skip = vec![false; d1.len()];
     for c in aside {
-        let top = c
-            .indices
-            .iter()
-            .filter_map(|&i| d1.points().get(i))
-            .max_by(|a, b| a.z.total_cmp(&b.z));
-        let bottom_z = c
-            .indices
-            .iter()
-            .filter_map(|&i| d1.points().get(i))
-            .map(|p| p.z as f64)
-            .min_by(f64::total_cmp);
-        let floats_above = matches!((bottom_z, stem_top_z_m), (Some(b), Some(s)) if b > s);
+        // highest voxel and lowest z of the cluster, in one pass
+        let (mut top, mut bottom_z) = (None::<&nalgebra::Point3<f32>>, f32::INFINITY);
+        for p in c.indices.iter().filter_map(|&i| d1.points().get(i)) {
+            if top.is_none_or(|t| p.z >= t.z) {
+                top = Some(p);
+            }
+            bottom_z = bottom_z.min(p.z);
+        }
+        let floats_above =
+            bottom_z.is_finite() && stem_top_z_m.is_some_and(|s| bottom_z as f64 > s);
         if floats_above || top.is_some_and(|p| theirs(p.x as f64, p.y as f64)) {
             for &i in &c.indices {
                 if let Some(s) = skip.get_mut(i) {

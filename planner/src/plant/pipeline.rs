@@ -280,10 +280,15 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
         .filter_map(|&i| index.d1.points().get(i))
         .map(|p| p.z as f64)
         .max_by(f64::total_cmp);
+    let aside = SetAside {
+        leaves: &seg.neighbour_leaves,
+        fruits: &seg.fruits,
+        fruit_shell_m: seg_cfg.fruit.shell_m,
+    };
     let own = height_without(
         &work,
         &index.map,
-        &seg.neighbour_leaves,
+        &aside,
         &index.d1,
         &seg_cfg.neighbour_stems_xy_m,
         seg_stem_top_z,
@@ -318,14 +323,26 @@ fn eta_against(stem_top_z_m: f64, z_base_m: f64, top_z_m: f64) -> Option<f64> {
     (h > 0.0 && stem_top_z_m.is_finite()).then(|| ((stem_top_z_m - z_base_m) / h).clamp(0.0, 1.0))
 }
 
+/// What the segmentation holds apart from the plant's own organs, for [`height_without`].
+struct SetAside<'a> {
+    /// Leaf clusters set aside as a neighbour's ([`super::segment::Segmentation::neighbour_leaves`]).
+    leaves: &'a [super::segment::OrganCluster],
+    /// Detected fruits ([`super::fruit`]).
+    fruits: &'a [super::fruit::Fruit],
+    /// A fruit's voxels are those within its radius + this of its centre (`fruit.shell_m`).
+    fruit_shell_m: f64,
+}
+
 /// [`AnalyzeReport::height_own_m`]: the extent of the points of `cloud` except those whose
-/// `P_d1` voxel (`map`) belongs to a cluster of `aside` whose highest voxel lies (in x/y) nearer
-/// one of `neighbours` than the axis x = y = 0, or whose lowest voxel lies above `stem_top_z_m`
-/// (the segmented stem's top). `None` when no point is left.
+/// `P_d1` voxel (`map`) belongs to a leaf cluster of `aside` whose highest voxel lies (in x/y)
+/// nearer one of `neighbours` than the axis x = y = 0, or whose lowest voxel lies above
+/// `stem_top_z_m` (the segmented stem's top), or lies in a fruit of `aside` whose centre is
+/// nearer a neighbour (x/y) than the axis: a far-side plant's fruit hanging beside this plant's
+/// top (seed 10 plant 7: +86 mm). The plant's own fruit counts. `None` when no point is left.
 fn height_without(
     cloud: &Cloud,
     map: &[u32],
-    aside: &[super::segment::OrganCluster],
+    aside: &SetAside,
     d1: &Cloud,
     neighbours: &[[f64; 2]],
     stem_top_z_m: Option<f64>,
@@ -337,7 +354,19 @@ fn height_without(
             .any(|n| (x - n[0]).powi(2) + (y - n[1]).powi(2) < own2)
     };
     let mut skip = vec![false; d1.len()];
-    for c in aside {
+    for f in aside.fruits {
+        let [cx, cy, cz] = f.center_m;
+        if !theirs(cx, cy) {
+            continue;
+        }
+        let reach2 = (f.radius_m + aside.fruit_shell_m).powi(2);
+        for (p, s) in d1.points().iter().zip(skip.iter_mut()) {
+            let d2 =
+                (p.x as f64 - cx).powi(2) + (p.y as f64 - cy).powi(2) + (p.z as f64 - cz).powi(2);
+            *s |= d2 <= reach2;
+        }
+    }
+    for c in aside.leaves {
         // highest voxel and lowest z of the cluster, in one pass
         let (mut top, mut bottom_z) = (None::<&nalgebra::Point3<f32>>, f32::INFINITY);
         for p in c.indices.iter().filter_map(|&i| d1.points().get(i)) {
@@ -590,9 +619,22 @@ mod tests {
         };
         let nb = [[0.0, 0.2]];
         let top = Some(0.50);
-        let all = height_without(&cloud, &map, &[], &d1, &nb, top).unwrap();
+        let aside = |leaves, fruits| SetAside {
+            leaves,
+            fruits,
+            fruit_shell_m: 0.008,
+        };
+        let all = height_without(&cloud, &map, &aside(&[], &[]), &d1, &nb, top).unwrap();
         assert!((all.height_m - 0.70).abs() < 1e-6, "{all:?}");
-        let own = height_without(&cloud, &map, std::slice::from_ref(&leaf), &d1, &nb, top).unwrap();
+        let own = height_without(
+            &cloud,
+            &map,
+            &aside(std::slice::from_ref(&leaf), &[]),
+            &d1,
+            &nb,
+            top,
+        )
+        .unwrap();
         assert!((own.height_m - 0.50).abs() < 1e-6, "{own:?}");
         assert!((own.top_z_m - 0.50).abs() < 1e-6, "{own:?}");
         // eta against the own top: a stem reaching 0.45 of a plant whose own top is 0.50.
@@ -606,7 +648,7 @@ mod tests {
             height_without(
                 &cloud,
                 &map,
-                std::slice::from_ref(&leaf),
+                &aside(std::slice::from_ref(&leaf), &[]),
                 &d1,
                 &[[0.0, 0.5]],
                 stem_top_z_m,
@@ -620,8 +662,50 @@ mod tests {
         // reaching over this plant's top.
         assert!((far(top) - 0.50).abs() < 1e-6);
         assert_eq!(
-            height_without(&cloud, &[u32::MAX; 5], &[], &d1, &nb, top),
+            height_without(&cloud, &[u32::MAX; 5], &aside(&[], &[]), &d1, &nb, top),
             None
         );
+    }
+
+    /// `height_own_m`: a detected fruit whose centre is nearer a neighbour's stem (the far-side
+    /// plant's, hanging beside this plant's top) leaves the maximum; one nearer this plant's
+    /// axis is the plant's own and counts.
+    #[test]
+    fn height_without_the_neighbours_fruit() {
+        use nalgebra::Point3;
+        let pts = vec![
+            Point3::new(0.0, 0.0, 0.0),    // stem base
+            Point3::new(0.0, 0.0, 0.55),   // own top
+            Point3::new(0.03, 0.15, 0.68), // top of a fruit centred at (0.03, 0.15, 0.63)
+            Point3::new(0.03, 0.10, 0.63), // its near side
+        ];
+        let cloud = Cloud::from_points(pts.clone());
+        let d1 = Cloud::from_points(pts);
+        let map = [0, 1, 2, 3];
+        let fruit = |y: f64| super::super::fruit::Fruit {
+            center_m: [0.03, y, 0.63],
+            radius_m: 0.05,
+            votes: 40,
+            direction_bias: 0.6,
+        };
+        let nb = [[0.0, 0.2]];
+        let height = |f: &[super::super::fruit::Fruit]| {
+            let aside = SetAside {
+                leaves: &[],
+                fruits: f,
+                fruit_shell_m: 0.008,
+            };
+            height_without(&cloud, &map, &aside, &d1, &nb, Some(0.55))
+                .unwrap()
+                .height_m
+        };
+        assert!((height(&[]) - 0.68).abs() < 1e-6);
+        assert!(
+            (height(&[fruit(0.15)]) - 0.55).abs() < 1e-6,
+            "the neighbour's"
+        );
+        // The same fruit centred at y = 0.08 (nearer this axis than the neighbour at 0.20):
+        // the plant's own, it counts.
+        assert!((height(&[fruit(0.08)]) - 0.68).abs() < 1e-6, "own fruit");
     }
 }

@@ -11,6 +11,7 @@ use super::height::plant_height_m;
 use super::occlusion::{occlusion_check, OcclusionConfig};
 use super::sea::{SeaConfig, SeaIndex};
 use super::segment::{segment_organs_indexed, SegmentConfig, SegmentIndex};
+use super::{LABEL_LEAF, LABEL_PETIOLE};
 use crate::cloud::Cloud;
 use crate::outcome::{Budget, Status};
 use std::time::Instant;
@@ -284,6 +285,9 @@ pub fn analyze(cloud: &Cloud, cfg: &AnalyzeConfig) -> AnalyzeReport {
         leaves: &seg.neighbour_leaves,
         fruits: &seg.fruits,
         fruit_shell_m: seg_cfg.fruit.shell_m,
+        labels: &seg.labels,
+        instances: &seg.instances,
+        fragment_join_m: 2.0 * seg_cfg.tol_org_m,
     };
     let own = height_without(
         &work,
@@ -331,6 +335,13 @@ struct SetAside<'a> {
     fruits: &'a [super::fruit::Fruit],
     /// A fruit's voxels are those within its radius + this of its centre (`fruit.shell_m`).
     fruit_shell_m: f64,
+    /// Per `P_d1` voxel: the segmentation's label and instance. A leaf or petiole voxel of
+    /// instance 0 in no set-aside cluster is a fragment ECE left out (under `min_org`).
+    labels: &'a [u8],
+    instances: &'a [u32],
+    /// A fragment within this of a left-out voxel is left out too (`2 tol_org`): the torn-off
+    /// edge of a far-side leaf over the top (seed 2 plant 1: +55 mm).
+    fragment_join_m: f64,
 }
 
 /// [`AnalyzeReport::height_own_m`]: the extent of the points of `cloud` except those whose
@@ -338,7 +349,9 @@ struct SetAside<'a> {
 /// nearer one of `neighbours` than the axis x = y = 0, or whose lowest voxel lies above
 /// `stem_top_z_m` (the segmented stem's top), or lies in a fruit of `aside` whose centre is
 /// nearer a neighbour (x/y) than the axis: a far-side plant's fruit hanging beside this plant's
-/// top (seed 10 plant 7: +86 mm). The plant's own fruit counts. `None` when no point is left.
+/// top (seed 10 plant 7: +86 mm), or is a fragment ([`SetAside::labels`]) within
+/// [`SetAside::fragment_join_m`] of one of those voxels. The plant's own fruit counts. `None`
+/// when no point is left.
 fn height_without(
     cloud: &Cloud,
     map: &[u32],
@@ -382,6 +395,35 @@ fn height_without(
                 if let Some(s) = skip.get_mut(i) {
                     *s = true;
                 }
+            }
+        }
+    }
+    let left_out: Vec<nalgebra::Point3<f32>> = d1
+        .points()
+        .iter()
+        .zip(&skip)
+        .filter(|(_, &s)| s)
+        .map(|(p, _)| *p)
+        .collect();
+    if !left_out.is_empty() && aside.fragment_join_m > 0.0 {
+        let mut clustered = vec![false; d1.len()];
+        for &i in aside.leaves.iter().flat_map(|c| &c.indices) {
+            if let Some(c) = clustered.get_mut(i) {
+                *c = true;
+            }
+        }
+        let near = crate::spatial::KdIndex::build(&left_out);
+        for (i, p) in d1.points().iter().enumerate() {
+            let fragment = matches!(aside.labels.get(i), Some(&LABEL_LEAF | &LABEL_PETIOLE))
+                && aside.instances.get(i) == Some(&0)
+                && !clustered[i];
+            if fragment
+                && !skip[i]
+                && near
+                    .nearest(p)
+                    .is_some_and(|(_, d)| (d as f64) <= aside.fragment_join_m)
+            {
+                skip[i] = true;
             }
         }
     }
@@ -515,6 +557,7 @@ pub fn analyze_upright(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plant::LABEL_STEM;
     use crate::synth::{SynthPlant, SynthPlantParams};
 
     /// FNV-1a over everything [`analyze`] decides: per-point labels and instances, node
@@ -623,6 +666,9 @@ mod tests {
             leaves,
             fruits,
             fruit_shell_m: 0.008,
+            labels: &[],
+            instances: &[],
+            fragment_join_m: 0.02,
         };
         let all = height_without(&cloud, &map, &aside(&[], &[]), &d1, &nb, top).unwrap();
         assert!((all.height_m - 0.70).abs() < 1e-6, "{all:?}");
@@ -694,6 +740,9 @@ mod tests {
                 leaves: &[],
                 fruits: f,
                 fruit_shell_m: 0.008,
+                labels: &[],
+                instances: &[],
+                fragment_join_m: 0.02,
             };
             height_without(&cloud, &map, &aside, &d1, &nb, Some(0.55))
                 .unwrap()
@@ -707,5 +756,60 @@ mod tests {
         // The same fruit centred at y = 0.08 (nearer this axis than the neighbour at 0.20):
         // the plant's own, it counts.
         assert!((height(&[fruit(0.08)]) - 0.68).abs() < 1e-6, "own fruit");
+    }
+
+    /// `height_own_m`: a fragment ECE left out (leaf label, instance 0, in no cluster) next to a
+    /// left-out set-aside leaf is left out with it; one far from it, or next to a set-aside
+    /// leaf that counts, stays.
+    #[test]
+    fn height_without_the_fragments_of_a_left_out_leaf() {
+        use super::super::segment::OrganCluster;
+        use nalgebra::Point3;
+        let pts = vec![
+            Point3::new(0.0, 0.0, 0.0),    // 0 stem base
+            Point3::new(0.0, 0.0, 0.55),   // 1 stem top
+            Point3::new(0.0, 0.12, 0.62),  // 2 set-aside leaf floating over the top
+            Point3::new(0.0, 0.135, 0.64), // 3 its torn-off edge (a fragment, 2.5 cm off)
+            Point3::new(0.0, -0.1, 0.58),  // 4 a fragment far from it (own apex leaf)
+        ];
+        let cloud = Cloud::from_points(pts.clone());
+        let d1 = Cloud::from_points(pts);
+        let map = [0, 1, 2, 3, 4];
+        let labels = [LABEL_STEM, LABEL_STEM, LABEL_LEAF, LABEL_LEAF, LABEL_LEAF];
+        let instances = [1, 1, 0, 0, 0];
+        let leaf = OrganCluster {
+            instance: 1,
+            indices: vec![2],
+            points: 1,
+            centroid_m: [0.0, 0.12, 0.62],
+            extent_m: [0.0; 3],
+        };
+        let top = |join_m: f64, stem_top_z_m: f64| {
+            let aside = SetAside {
+                leaves: std::slice::from_ref(&leaf),
+                fruits: &[],
+                fruit_shell_m: 0.008,
+                labels: &labels,
+                instances: &instances,
+                fragment_join_m: join_m,
+            };
+            height_without(&cloud, &map, &aside, &d1, &[[0.0, 0.5]], Some(stem_top_z_m))
+                .unwrap()
+                .top_z_m
+        };
+        assert!(
+            (top(0.0, 0.55) - 0.64).abs() < 1e-6,
+            "no join: the fragment counts"
+        );
+        assert!(
+            (top(0.02, 0.55) - 0.64).abs() < 1e-6,
+            "2.5 cm off: beyond 2 cm"
+        );
+        assert!(
+            (top(0.03, 0.55) - 0.58).abs() < 1e-6,
+            "joined: left out, the own one stays"
+        );
+        // the set-aside leaf reaching below the stem top counts, and so does its fragment
+        assert!((top(0.03, 0.63) - 0.64).abs() < 1e-6);
     }
 }

@@ -356,10 +356,16 @@ impl Default for SegmentationConfig {
             node_attach_m: 0.03,
             node_min_separation_m: 0.025,
             petiole_attach_axis: true,
-            // The mission merges several views, one from above, which thicken a fruit's shell:
-            // 0.0008 m (the planner's default, for single scans) misses them (issue-6 note).
+            // The mission merges several views, one from above, which thicken a fruit's shell
+            // (2-5 mm: a 2.5 cm neighbourhood of it fits a 2 cm sphere with ~3 mm residual):
+            // the planner's default (single scans) misses half the simulated fruits. Fits over
+            // 4 cm with a 2 mm residual find them; 60 votes keep the blades' chance fits out
+            // (seeds 1-20: fruit points read as leaf 121 k -> 49 k, leaf read as fruit 5 k -> 10 k
+            // of 5.7 M; issue-6 note of stop 20).
             fruit: FruitConfig {
-                max_residual_m: 0.001,
+                fit_radius_m: 0.04,
+                max_residual_m: 0.002,
+                min_votes: 60,
                 ..FruitConfig::default()
             },
             neighbour_stems_xy_m: vec![[0.0, 0.20]],

@@ -119,7 +119,9 @@ pub struct AnalyzeReport {
     /// a set-aside leaf floating over the stem top is a far-side one reaching across, whichever
     /// side its top is on). (A set-aside leaf that tops out on this plant's side and reaches
     /// below the stem top still counts: when the rule errs on an own apex leaf, the height keeps
-    /// it.) `None` without a segmentation.
+    /// it.) Left out as well: a detected fruit centred nearer a neighbour's stem than this
+    /// plant's axis, and the ECE fragments next to a left-out leaf (`height_without`). `None`
+    /// without a segmentation.
     pub height_own_m: Option<f64>,
     pub stem: StemSummary,
     pub occluded_regions_m: Vec<[f64; 2]>,

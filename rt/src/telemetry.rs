@@ -84,6 +84,24 @@ pub enum Note {
     ViaSearchPose {
         view: u16,
     },
+    /// The straight joint path to `to` leaves the envelope; the arm goes round known-clear
+    /// poses instead (`Mission::route`): back along its last move (`retrace`), then through the
+    /// search pose `q_init` (`search_pose`). (A detour through `q_init` alone on the way to a
+    /// view is `ViaSearchPose`.)
+    Detour {
+        to: MoveTarget,
+        retrace: bool,
+        search_pose: bool,
+    },
+}
+
+/// The target of a [`Note::Detour`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum MoveTarget {
+    /// A Stage-1 head-on view (its index) or a Stage-2 / overhead target (its index).
+    View(u16),
+    /// The travel pose, before the UGV drives on.
+    Travel,
 }
 
 /// One telemetry record.

@@ -263,3 +263,50 @@ fn the_low_head_on_view_is_reached_through_the_search_pose() {
     );
     assert_eq!(res.report.faults["safety_refusals"], 0);
 }
+
+/// `Mission::route`'s retrace: a Stage-2 view of seed 3 with two overhead views per plant
+/// (`[stage2] overhead_views`) leaves the TM5-900 beside `ugv_body` in a configuration from
+/// which the straight joint paths to the other targets, to `q_init` and to the travel pose all
+/// sweep the tool through it. Before the retrace the later targets were skipped and the move
+/// to the travel pose refused: a safe stop that ended the row after 6 of 8 plants. Now the arm
+/// goes back the way it came and every plant is phenotyped.
+#[test]
+fn an_arm_configuration_beside_the_ugv_body_is_left_the_way_it_came() {
+    use rt::flightlog::{FlightLogReader, Record};
+    use rt::telemetry::{MoveTarget, Note, Telemetry};
+    let mut cfg = rt::config::Config::default();
+    cfg.sim.seed = 3;
+    cfg.stage2
+        .overhead_views
+        .push(planner::plant::OverheadView {
+            above_top_m: 0.1,
+            back_m: 0.25,
+            look_at_frac: 0.4,
+        });
+    cfg.mission.write_clouds = false;
+    cfg.executor.rt.sched_fifo = false;
+    cfg.executor.rt.mlockall = false;
+    let res = common::run_quiet(cfg, common::out_dir("retrace"), None);
+    assert_eq!(res.records.len(), 8, "every plant of the row");
+    assert!(
+        res.records.iter().all(|r| r.status == PlantStatus::Done),
+        "{:?}",
+        res.records.iter().map(|r| r.status).collect::<Vec<_>>()
+    );
+    assert_eq!(res.report.faults["safety_refusals"], 0);
+    let log = FlightLogReader::read_all(&res.log_path).unwrap();
+    let retraced = log.records.iter().any(|rec| {
+        matches!(
+            rec,
+            Record::Telemetry(Telemetry::Phase {
+                note: Note::Detour {
+                    to: MoveTarget::View(_) | MoveTarget::Travel,
+                    retrace: true,
+                    ..
+                },
+                ..
+            })
+        )
+    });
+    assert!(retraced, "a detour back along the last move");
+}

@@ -22,7 +22,7 @@ use crate::exec::TickControl;
 use crate::pool::CloudPool;
 use crate::queues::*;
 use crate::safety::Envelope;
-use crate::telemetry::{pose7, Note, Telemetry};
+use crate::telemetry::{pose7, MoveTarget, Note, Telemetry};
 use crate::watchdog::{WatchInputs, WatchdogTrip, Watchdogs};
 use crossbeam::queue::ArrayQueue;
 use hal::{Arm, ArmCommand, ArmState, Joints, MarkerDetection, MarkerDetector, Ugv, UgvCommand};
@@ -107,6 +107,22 @@ enum ViewMove {
     Refused,
     /// Neither way clears the envelope: the view is skipped.
     OutsideEnvelope,
+}
+
+/// How a joint move gets from the arm's joints to a target within the envelope
+/// ([`Mission::route`]): the waypoints before the target, in order.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Route {
+    /// The straight joint path clears it.
+    Straight,
+    /// Through known-clear poses: back along the last move to where it started (`retrace`),
+    /// then (`search_pose`) through `q_init`; every leg clears the envelope.
+    Detour {
+        retrace: Option<Joints>,
+        search_pose: bool,
+    },
+    /// None of these.
+    Blocked,
 }
 
 /// The row mission.
@@ -198,9 +214,12 @@ pub struct Mission {
     overhead_planned: bool,
     /// `targets` are the overhead views: when they are done, segment (no further round).
     overhead_visiting: bool,
-    /// The view's joints and speed while the arm first goes to the search pose
-    /// ([`Self::move_to_view`]); any phase but a view move drops it.
-    via_target: Option<(Joints, f64)>,
+    /// The legs still to command (joints, speed), next last, while the arm goes round a detour
+    /// ([`Self::route`]); any phase but a view move or the move to the travel pose drops them.
+    pending_legs: heapless::Vec<(Joints, f64), 2>,
+    /// Where the last commanded move started: the path from there to the arm's joints cleared
+    /// the envelope, so going back along it does too ([`Self::route`]'s retrace).
+    last_move_from: Option<Joints>,
     // safe stop
     safe_cause: SafeCause,
     fault_clear_since: Option<Duration>,
@@ -279,7 +298,8 @@ impl Mission {
             target_i: 0,
             overhead_planned: false,
             overhead_visiting: false,
-            via_target: None,
+            pending_legs: heapless::Vec::new(),
+            last_move_from: None,
             safe_cause: SafeCause::Fault,
             fault_clear_since: None,
             tripped: None,
@@ -316,8 +336,11 @@ impl Mission {
         if let Some(c) = &mut self.cur {
             c.phase_ms[g] += spent;
         }
-        if !matches!(phase, Phase::Stage1Move | Phase::Stage2Move) {
-            self.via_target = None;
+        if !matches!(
+            phase,
+            Phase::Stage1Move | Phase::Stage2Move | Phase::ToTravel
+        ) {
+            self.pending_legs.clear();
         }
         self.phase = phase;
         self.phase_since = now;
@@ -421,6 +444,7 @@ impl Mission {
                 t = t.max((target[j] - from[j]).abs() / v);
             }
         }
+        self.last_move_from = Some(from);
         self.move_tag = self.arm_tag;
         self.move_since = now;
         self.move_timeout = self.p.motion_timeout + Duration::from_secs_f64(t * 1.5);
@@ -429,9 +453,10 @@ impl Mission {
     }
 
     /// Starts the move to a view's joints `q` (Stage 1 head-on view or Stage 2 / overhead
-    /// target `view`): straight there when the joint path clears the envelope; otherwise, when
-    /// both legs through the search pose `q_init` clear it, to `q_init` first (noted
-    /// `ViaSearchPose`; the Stage-1/2 move phase then commands the view's own leg). Not in the
+    /// target `view`): straight there when the joint path clears the envelope; otherwise round
+    /// the first detour of [`Self::route`] that clears it: to `q_init` first (noted
+    /// `ViaSearchPose`), or back along the last move first (noted `Detour`); the Stage-1/2 move
+    /// phase then commands the remaining legs. Not in the
     /// thesis: with the camera low beside the plant (Stage 1's h = 0.2 m view) the TM5-900's
     /// nearest solution is a different arm configuration, and the straight joint path to it from
     /// the closer view sweeps the tool through `ugv_body` (70 of 160 simulated plants lost that
@@ -444,7 +469,6 @@ impl Mission {
         speed: f64,
         view: u16,
     ) -> ViewMove {
-        let from = self.q_now();
         let done = |ok: bool| {
             if ok {
                 ViewMove::Commanded
@@ -452,21 +476,91 @@ impl Mission {
                 ViewMove::Refused
             }
         };
-        if self.env.check_arm_move(&from, &q, speed).is_ok() {
-            return done(self.command_move(now, io, q, speed));
+        match self.route(q, speed) {
+            Route::Straight => done(self.command_move(now, io, q, speed)),
+            Route::Blocked => ViewMove::OutsideEnvelope,
+            Route::Detour {
+                retrace,
+                search_pose,
+            } => {
+                let note = match retrace {
+                    None => Note::ViaSearchPose { view },
+                    Some(_) => Note::Detour {
+                        to: MoveTarget::View(view),
+                        retrace: true,
+                        search_pose,
+                    },
+                };
+                self.note(now, io, note);
+                done(self.start_detour(now, io, q, speed, retrace, search_pose))
+            }
+        }
+    }
+
+    /// How the arm gets from its joints to `q` at `speed` inside the envelope, first that
+    /// clears it: straight; through the search pose `q_init`; back along the last move to
+    /// where it started ([`Self::last_move_from`]), then straight or through `q_init`. Not in
+    /// the thesis: the TM5-900's closed-form IK can put a view in an arm configuration beside
+    /// `ugv_body` from which most straight joint paths sweep the tool through it, while the
+    /// way in is clear (a simulated Stage-2 view left the arm where every later target and
+    /// the travel pose were refused, ending the row). Bounded (at most 7 path checks), no
+    /// allocation.
+    fn route(&self, q: Joints, speed: f64) -> Route {
+        let from = self.q_now();
+        let clear = |a: &Joints, b: &Joints| self.env.check_arm_move(a, b, speed).is_ok();
+        if clear(&from, &q) {
+            return Route::Straight;
         }
         let home = self.p.q_init;
-        if self.env.check_arm_move(&from, &home, speed).is_err()
-            || self.env.check_arm_move(&home, &q, speed).is_err()
-        {
-            return ViewMove::OutsideEnvelope;
+        if clear(&from, &home) && clear(&home, &q) {
+            return Route::Detour {
+                retrace: None,
+                search_pose: true,
+            };
         }
-        self.note(now, io, Note::ViaSearchPose { view });
-        let ok = self.command_move(now, io, home, speed);
-        if ok {
-            self.via_target = Some((q, speed));
+        if let Some(back) = self.last_move_from.filter(|b| clear(&from, b)) {
+            if clear(&back, &q) {
+                return Route::Detour {
+                    retrace: Some(back),
+                    search_pose: false,
+                };
+            }
+            if clear(&back, &home) && clear(&home, &q) {
+                return Route::Detour {
+                    retrace: Some(back),
+                    search_pose: true,
+                };
+            }
         }
-        done(ok)
+        Route::Blocked
+    }
+
+    /// Commands the first leg of a detour to `q` ([`Route::Detour`]) and queues the others.
+    fn start_detour(
+        &mut self,
+        now: Duration,
+        io: &mut Io,
+        q: Joints,
+        speed: f64,
+        retrace: Option<Joints>,
+        search_pose: bool,
+    ) -> bool {
+        let mut legs: heapless::Vec<Joints, 3> = heapless::Vec::new();
+        // capacity 3 holds every combination (retrace, search pose, target)
+        legs.extend(retrace);
+        if search_pose {
+            let _ = legs.push(self.p.q_init);
+        }
+        let _ = legs.push(q);
+        let first = legs[0];
+        if !self.command_move(now, io, first, speed) {
+            return false;
+        }
+        self.pending_legs.clear();
+        for &leg in legs[1..].iter().rev() {
+            let _ = self.pending_legs.push((leg, speed));
+        }
+        true
     }
 
     /// `true` once the last move completed and the arm has been still for `settle`.
@@ -1093,8 +1187,8 @@ impl Mission {
             Phase::Stage1Plan => self.on_stage1_plan(now, io),
             Phase::Stage1Move | Phase::Stage2Move => {
                 if self.move_settled(now, io) {
-                    if let Some((q, speed)) = self.via_target.take() {
-                        // At the search pose: the view's own leg (command_move checks it again).
+                    if let Some((q, speed)) = self.pending_legs.pop() {
+                        // At a detour's waypoint: its next leg (command_move checks it again).
                         self.command_move(now, io, q, speed);
                     } else if self.request_capture(now, io) {
                         let next = if self.phase == Phase::Stage1Move {
@@ -1204,7 +1298,12 @@ impl Mission {
             }
             Phase::ToTravel => {
                 if self.move_settled(now, io) {
-                    self.next_plant_or_end(now, io);
+                    if let Some((q, speed)) = self.pending_legs.pop() {
+                        // At a detour's waypoint: its next leg (checked again).
+                        self.command_move(now, io, q, speed);
+                    } else {
+                        self.next_plant_or_end(now, io);
+                    }
                 }
             }
             Phase::Relocate => {
@@ -2107,8 +2206,25 @@ impl Mission {
 
     #[allow(clippy::wrong_self_convention)] // a mission step ("go to travel pose"), not a conversion
     fn to_travel(&mut self, now: Duration, io: &mut Io) {
-        let q = self.p.q_travel;
-        if self.command_move(now, io, q, self.p.move_speed_frac) {
+        let (q, speed) = (self.p.q_travel, self.p.move_speed_frac);
+        // Round a detour when the straight path would leave the envelope ([`Self::route`]: a
+        // view's arm configuration can sweep the tool through `ugv_body` on the way back, as
+        // on the way there). Blocked every way: the straight move is refused (SafeStop).
+        if let Route::Detour {
+            retrace,
+            search_pose,
+        } = self.route(q, speed)
+        {
+            if self.start_detour(now, io, q, speed, retrace, search_pose) {
+                // (entering ToTravel keeps the queued legs)
+                let note = Note::Detour {
+                    to: MoveTarget::Travel,
+                    retrace: retrace.is_some(),
+                    search_pose,
+                };
+                self.enter(now, io, Phase::ToTravel, note);
+            }
+        } else if self.command_move(now, io, q, speed) {
             self.enter(now, io, Phase::ToTravel, Note::None);
         }
     }

@@ -484,7 +484,10 @@ impl PlannerWorker {
         let mut planned = Vec::new();
         let mut quanta = 1u64;
         let mut seed_q = seed;
-        for (_, rolls) in &views {
+        for (i, rolls) in &views {
+            if self.s.overhead.get(*i).is_some_and(|v| v.fallback) && !targets.is_empty() {
+                continue; // an earlier view is reached
+            }
             for t_p_c in rolls {
                 quanta += 1;
                 let Some(q) = self.ik_camera(&(t_b_p * t_p_c), &seed_q) else {

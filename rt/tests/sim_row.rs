@@ -264,8 +264,8 @@ fn the_low_head_on_view_is_reached_through_the_search_pose() {
     assert_eq!(res.report.faults["safety_refusals"], 0);
 }
 
-/// `Mission::route`'s retrace: a Stage-2 view of seed 3 with two overhead views per plant
-/// (`[stage2] overhead_views`) leaves the TM5-900 beside `ugv_body` in a configuration from
+/// `Mission::route`'s retrace: a Stage-2 view of seed 3 with both overhead views visited on
+/// every plant (`[stage2] overhead_views`, the second not as a fallback) leaves the TM5-900 beside `ugv_body` in a configuration from
 /// which the straight joint paths to the other targets, to `q_init` and to the travel pose all
 /// sweep the tool through it. Before the retrace the later targets were skipped and the move
 /// to the travel pose refused: a safe stop that ended the row after 6 of 8 plants. Now the arm
@@ -276,13 +276,17 @@ fn an_arm_configuration_beside_the_ugv_body_is_left_the_way_it_came() {
     use rt::telemetry::{MoveTarget, Note, Telemetry};
     let mut cfg = rt::config::Config::default();
     cfg.sim.seed = 3;
-    cfg.stage2
-        .overhead_views
-        .push(planner::plant::OverheadView {
+    // Both overhead views visited on every plant (the default visits the second only where
+    // the arm reaches neither roll of the first).
+    cfg.stage2.overhead_views = vec![
+        cfg.stage2.overhead_views[0],
+        planner::plant::OverheadView {
             above_top_m: 0.1,
             back_m: 0.25,
             look_at_frac: 0.4,
-        });
+            fallback: false,
+        },
+    ];
     cfg.mission.write_clouds = false;
     cfg.executor.rt.sched_fifo = false;
     cfg.executor.rt.mlockall = false;
@@ -309,4 +313,48 @@ fn an_arm_configuration_beside_the_ugv_body_is_left_the_way_it_came() {
         )
     });
     assert!(retraced, "a detour back along the last move");
+}
+
+/// `OverheadView::fallback`: the default's second overhead placement is visited only where the
+/// arm reaches neither roll of the first. Seed 7's first plant (1-plant row): the first is out of
+/// reach, the fallback (0.25 m towards the aisle, 0.1 m above the top) is visited; without it the
+/// plant gets no overhead view. Seed 1's first plant: the first is reached, the fallback is not
+/// visited.
+#[test]
+fn the_fallback_overhead_view_only_where_the_first_is_out_of_reach() {
+    use rt::queues::Stage;
+    let run = |seed: u64, fallback: bool, name: &str| {
+        let mut cfg = rt::config::Config::default();
+        cfg.sim.seed = seed;
+        cfg.sim.plants = 1;
+        cfg.mission.max_plants = 1;
+        cfg.mission.write_clouds = false;
+        cfg.executor.rt.sched_fifo = false;
+        cfg.executor.rt.mlockall = false;
+        assert!(cfg.stage2.overhead_views[1].fallback, "default: a fallback");
+        if !fallback {
+            cfg.stage2.overhead_views.truncate(1);
+        }
+        let res = common::run_quiet(cfg, common::out_dir(name), None);
+        let r = &res.records[0];
+        assert_eq!(r.status, PlantStatus::Done);
+        r.views
+            .iter()
+            .filter(|v| v.stage == Stage::Overhead)
+            .map(|v| v.t_p_c)
+            .collect::<Vec<_>>()
+    };
+    let with = run(7, true, "ov-fallback-7");
+    assert_eq!(with.len(), 1, "one overhead view: {with:?}");
+    assert!(
+        (with[0][1] + 0.25).abs() < 1e-6,
+        "the fallback's y: {with:?}"
+    );
+    assert!(
+        run(7, false, "ov-first-only-7").is_empty(),
+        "first out of reach"
+    );
+    let first = run(1, true, "ov-fallback-1");
+    assert_eq!(first.len(), 1, "{first:?}");
+    assert!((first[0][1] + 0.1).abs() < 1e-6, "the first's y: {first:?}");
 }

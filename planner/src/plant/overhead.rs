@@ -21,6 +21,10 @@ pub struct OverheadView {
     pub back_m: f64,
     /// The optical axis passes through the stem axis at `look_at_frac * h`.
     pub look_at_frac: f64,
+    /// Visited only when no view before it in the list is reachable (the arm's IK reaches
+    /// neither roll): a second placement for the plants the first misses. Default `false`.
+    #[serde(default)]
+    pub fallback: bool,
 }
 
 /// The two rolls of an overhead view about its optical axis, tried in this order: image "up"
@@ -74,6 +78,7 @@ mod tests {
         above_top_m: 0.2,
         back_m: 0.1,
         look_at_frac: 0.4,
+        fallback: false,
     };
 
     #[test]

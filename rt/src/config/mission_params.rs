@@ -118,7 +118,9 @@ pub struct Stage2Config {
     /// Overhead views visited after the last round, before segmentation (not in the thesis;
     /// `planner::plant::overhead`): cameras above the measured plant top looking down, for the
     /// nodes whose organs point away from the aisle. Default: one view 0.2 m above the top,
-    /// 0.1 m towards the aisle, looking at 0.4 h (`config/default.toml`); `[]` = off (thesis).
+    /// 0.1 m towards the aisle, looking at 0.4 h, and where the arm reaches neither of its rolls
+    /// a fallback 0.1 m above the top, 0.25 m towards the aisle (`config/default.toml`); `[]` =
+    /// off (thesis).
     pub overhead_views: Vec<planner::plant::OverheadView>,
 }
 
@@ -128,11 +130,22 @@ impl Default for Stage2Config {
             n_round_max: 3,
             k_vp: 2,
             no_stem_policy: NoStemPolicy::OneRegion,
-            overhead_views: vec![planner::plant::OverheadView {
-                above_top_m: 0.2,
-                back_m: 0.1,
-                look_at_frac: 0.4,
-            }],
+            overhead_views: vec![
+                planner::plant::OverheadView {
+                    above_top_m: 0.2,
+                    back_m: 0.1,
+                    look_at_frac: 0.4,
+                    fallback: false,
+                },
+                // For the plants whose first placement the arm does not reach (10 of 160 on
+                // the simulated rows): lower and further towards the aisle.
+                planner::plant::OverheadView {
+                    above_top_m: 0.1,
+                    back_m: 0.25,
+                    look_at_frac: 0.4,
+                    fallback: true,
+                },
+            ],
         }
     }
 }

@@ -400,14 +400,17 @@ fn height_without(
             }
         }
     }
-    let left_out: Vec<nalgebra::Point3<f32>> = d1
-        .points()
-        .iter()
-        .zip(&skip)
-        .filter(|(_, &s)| s)
-        .map(|(p, _)| *p)
-        .collect();
-    if !left_out.is_empty() && aside.fragment_join_m > 0.0 {
+    let left_out: Vec<nalgebra::Point3<f32>> = if aside.fragment_join_m > 0.0 {
+        d1.points()
+            .iter()
+            .zip(&skip)
+            .filter(|(_, &s)| s)
+            .map(|(p, _)| *p)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    if !left_out.is_empty() {
         let mut clustered = vec![false; d1.len()];
         for &i in aside.leaves.iter().flat_map(|c| &c.indices) {
             if let Some(c) = clustered.get_mut(i) {

@@ -1,7 +1,9 @@
 //! Issue 7 mission scenarios through `rt::run`: 1 (whole row over the loopback rig: the real
 //! TM5 / UGV drivers against the mock peers), 2 at mission level (UGV peer dies mid-drive),
 //! 8 (camera returns empty frames), 9 (planner budget exhausted) and 10 (process killed
-//! mid-mission). Scenarios 2-7 at the driver level are in `driver_faults.rs`.
+//! mid-mission), 11-15 (stop requests, refused rt set-up), 16 (a planner job panics) and 17 (the
+//! camera driver panics on a capture).
+//! Scenarios 2-7 at the driver level are in `driver_faults.rs`.
 //!
 //! Scenarios 8-10 run the simulated rig on the virtual clock (deterministic and fast); 1 runs in
 //! real time. Every scenario checks: no panic, bounded waits, a complete flight log that shows
@@ -1030,4 +1032,132 @@ fn s15_stop_on_the_way_to_the_travel_pose_keeps_the_finished_plants_record() {
         "the finished plant keeps its record"
     );
     assert_eq!(res.report.ended, "stop_requested");
+}
+
+/// Scenario 16: a planner job panics (a bug met by one plant's data; injected here). The
+/// planner thread catches it and serves the next job; that plant closes as `planner_fault`
+/// with the panic in its report, its frame goes back to the pool, and the row goes on. (Before,
+/// the panic took the planner thread down: SafeStop, `WorkerLost`, and the run ended with a
+/// thread error and no report.)
+fn planner_panic_closes_one_plant(kind: JobKind, name: &str) {
+    let cfg = sim_config(3, 3);
+    let frames = cfg.pools.cloud_frames as usize;
+    let mut req = RunRequest::new(cfg, out_dir(name));
+    req.planner_panic = Some((kind, 1));
+    let res = run_req(req);
+    let recs = read_log(&res);
+    let statuses: Vec<_> = res.report.plants.iter().map(|p| p.status).collect();
+    assert_eq!(
+        statuses,
+        [
+            PlantOutcome::Done,
+            PlantOutcome::PlannerFault,
+            PlantOutcome::Done
+        ],
+        "only the plant whose job panicked is lost to it"
+    );
+    let p = &res.report.plants[1];
+    assert_eq!(p.planner_faults.len(), 1, "{:?}", p.planner_faults);
+    assert!(
+        p.planner_faults[0].starts_with(&format!("{kind:?}: injected planner panic")),
+        "{:?}",
+        p.planner_faults
+    );
+    assert!(p.status_detail.contains("panicked"), "{}", p.status_detail);
+    for q in [&res.report.plants[0], &res.report.plants[2]] {
+        assert!(
+            q.height_m.is_some() && q.nodes.is_some(),
+            "plant {} measured",
+            q.id
+        );
+        assert!(q.planner_faults.is_empty());
+    }
+    assert_eq!(res.report.faults["planner_panics"], 1);
+    assert_eq!(res.report.ended, "end_of_row");
+    assert_eq!(res.pool_free_at_end, frames, "no frame lost with the job");
+    assert_eq!(plant_records(&recs).len(), 3, "every plant is in the log");
+    let logged = recs.iter().any(|r| {
+        matches!(
+            r,
+            Record::Telemetry(Telemetry::Job { kind: k, status: JobStatus::Panicked, .. }) if *k == kind
+        )
+    });
+    assert!(logged, "the panicked job is in the log");
+    let closed = recs.iter().any(|r| {
+        matches!(
+            r,
+            Record::Telemetry(Telemetry::Phase {
+                note: rt::telemetry::Note::PlannerPanic { kind: k },
+                ..
+            }) if *k == kind
+        )
+    });
+    // The record job's own panic is answered by a record written from the summary: the
+    // mission goes on from Report as usual, with no separate note.
+    assert_eq!(
+        closed,
+        kind != JobKind::FinishPlant,
+        "the plant was closed on it"
+    );
+}
+
+#[test]
+fn s16_planner_job_panic_closes_that_plant_only_and_the_row_goes_on() {
+    planner_panic_closes_one_plant(JobKind::FilterAndMerge, "s16-merge");
+}
+
+#[test]
+fn s16b_planner_record_job_panic_still_writes_the_plants_record() {
+    planner_panic_closes_one_plant(JobKind::FinishPlant, "s16b-finish");
+}
+
+/// Scenario 17: the camera driver panics on one capture (injected). The camera thread catches
+/// it: that capture fails (`DriverPanic`, the view is skipped as for a device error), the
+/// frame goes back to the pool, the next captures work and the row ends normally. (Before, the
+/// panic took the camera thread down: SafeStop, `WorkerLost`, a thread error and no report.)
+#[test]
+fn s17_camera_driver_panic_fails_one_capture_and_the_row_goes_on() {
+    let probe = run_req(RunRequest::new(sim_config(2, 4), out_dir("s17-probe")));
+    let recs = read_log(&probe);
+    let caps: Vec<Duration> = recs
+        .iter()
+        .filter_map(|r| match r {
+            Record::Telemetry(Telemetry::Capture { t, plant: 0, .. }) => Some(*t),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        caps.len() >= 3,
+        "captures of plant 0 in the probe: {caps:?}"
+    );
+    // The second capture's request goes out before its telemetry: a window around the request
+    // time between the first and the second capture catches exactly that one.
+    let cfg = sim_config(2, 4);
+    let frames = cfg.pools.cloud_frames as usize;
+    let mut req = RunRequest::new(cfg, out_dir("s17"));
+    req.camera_faults.panic_windows = vec![(caps[0] + Duration::from_millis(1), caps[1])];
+    let res = run_req(req);
+    let recs = read_log(&res);
+    assert_eq!(res.report.faults["camera_panics"], 1);
+    let noted = recs
+        .iter()
+        .filter(|r| {
+            matches!(
+                r,
+                Record::Telemetry(Telemetry::Phase {
+                    note: rt::telemetry::Note::Capture(rt::queues::CaptureFailure::DriverPanic),
+                    ..
+                })
+            )
+        })
+        .count();
+    assert_eq!(noted, 1, "the failed capture is in the log");
+    let statuses: Vec<_> = res.report.plants.iter().map(|p| p.status).collect();
+    assert_eq!(statuses, [PlantOutcome::Done, PlantOutcome::Done]);
+    assert!(res.report.plants.iter().all(|p| p.height_m.is_some()));
+    assert_eq!(res.report.ended, "end_of_row");
+    assert_eq!(
+        res.pool_free_at_end, frames,
+        "the frame went back to the pool"
+    );
 }

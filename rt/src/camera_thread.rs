@@ -19,17 +19,20 @@ pub trait FrameSource: Send {
 /// (mission-clock `[from, until)`) come back with no points, as a depth camera with no valid
 /// depth would deliver them; and, with `empty_prob` > 0 (`[sim] empty_frame_prob`), each
 /// capture is empty with that probability, decided by a hash of `(seed, capture time)` so a
-/// run and its replay agree.
+/// run and its replay agree. Captures inside a `panic_windows` window panic, as a driver bug
+/// met by one frame would.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct CameraFaults {
     pub empty_windows: Vec<(Duration, Duration)>,
+    /// Captures inside one of these windows panic in the driver (HIL scenario 17).
+    pub panic_windows: Vec<(Duration, Duration)>,
     pub empty_prob: f64,
     pub seed: u64,
 }
 
 impl CameraFaults {
     pub fn is_empty(&self) -> bool {
-        self.empty_windows.is_empty() && self.empty_prob <= 0.0
+        self.empty_windows.is_empty() && self.panic_windows.is_empty() && self.empty_prob <= 0.0
     }
     fn empty_at(&self, t: Duration) -> bool {
         self.empty_windows.iter().any(|(a, b)| t >= *a && t < *b)
@@ -55,6 +58,14 @@ pub struct FaultyCamera {
 
 impl FrameSource for FaultyCamera {
     fn capture_into(&mut self, at: Duration, frame: &mut Cloud) -> Result<FrameMeta, DeviceError> {
+        if self
+            .faults
+            .panic_windows
+            .iter()
+            .any(|(a, b)| at >= *a && at < *b)
+        {
+            panic!("injected camera driver panic at {at:?}");
+        }
         let r = self.inner.capture_into(at, frame);
         if !self.faults.empty_at(at) {
             return r;
@@ -101,17 +112,26 @@ pub fn run_camera(mut camera: Box<dyn FrameSource>, links: Arc<Links>, pool: Arc
                 let res = {
                     let mut frame = pool.frame(&h);
                     frame.clear();
-                    let res = camera.capture_into(req.at, &mut frame);
-                    if res.is_ok() {
+                    // A driver that panics on one frame does not take the thread down: the
+                    // capture fails (the mission skips that view) and the next one is tried.
+                    let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        camera.capture_into(req.at, &mut frame)
+                    }));
+                    if matches!(res, Ok(Ok(_))) {
                         frame.remove_non_finite();
                     }
                     res
                 };
                 match res {
-                    Ok(meta) => Ok((h, meta)),
-                    Err(_) => {
+                    Ok(Ok(meta)) => Ok((h, meta)),
+                    Ok(Err(_)) => {
                         pool.release(h);
                         Err(CaptureFailure::Device)
+                    }
+                    Err(_) => {
+                        links.camera_panics.fetch_add(1, Ordering::Relaxed);
+                        pool.release(h);
+                        Err(CaptureFailure::DriverPanic)
                     }
                 }
             }

@@ -122,6 +122,10 @@ pub struct PlannerWorker {
     plant_log: Option<(crate::flightlog::LogHandle, crate::report::ReportContext)>,
     /// Picks IK solutions the arm can move to (see [`PlannerWorker::with_envelope`]).
     reach: Option<Reach>,
+    /// Panics caught in the current plant's jobs (`"<kind>: <message>"`), for its record.
+    plant_faults: Vec<String>,
+    /// Test hook ([`PlannerWorker::with_injected_panic`]).
+    inject_panic: Option<(JobKind, PlantIdx)>,
 }
 
 /// The mission's safety envelope with the moves it tries ([`crate::mission`] `route`: straight,
@@ -155,7 +159,16 @@ impl PlannerWorker {
             reports,
             plant_log: None,
             reach: None,
+            plant_faults: Vec::new(),
+            inject_panic: None,
         }
+    }
+
+    /// Fault injection for tests (HIL scenario 16): the job of `kind` for plant `plant` panics
+    /// before it runs, as a bug met by that plant's data would.
+    pub fn with_injected_panic(mut self, kind: JobKind, plant: PlantIdx) -> Self {
+        self.inject_panic = Some((kind, plant));
+        self
     }
 
     /// Of the IK solutions of a view, prefer the nearest one the mission can move to from the
@@ -212,10 +225,60 @@ impl PlannerWorker {
     }
 
     /// Runs one job with the pool the frames live in.
+    ///
+    /// A job that panics does not take the planner thread down: the panic is caught here, the
+    /// job answers [`JobStatus::Panicked`] (the mission closes the plant as
+    /// [`PlantStatus::PlannerFault`] and goes on with the row) and the message goes into the
+    /// plant's record. A frame the job held goes back to the pool ([`CloudPool::reclaim`]).
+    /// When the plant's record job itself panicked, a record is written from the summary alone.
     pub fn run(&mut self, msg: JobMsg, pool: &CloudPool) -> JobResult {
         let t0 = Instant::now();
         let kind = msg.job.kind();
-        let (status, quanta, payload) = self.dispatch(msg.job, pool);
+        let plant = msg.job.plant().or(self.ws.as_ref().map(|w| w.plant));
+        let finishing = match &msg.job {
+            Job::FinishPlant { summary } => Some(*summary),
+            _ => None,
+        };
+        let frame = match &msg.job {
+            Job::FilterAndMerge { frame, .. } => Some(frame.ticket()),
+            _ => None,
+        };
+        if kind == JobKind::BeginPlant {
+            self.plant_faults.clear();
+        }
+        let inject = self
+            .inject_panic
+            .is_some_and(|(k, p)| k == kind && plant == Some(p));
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            if inject {
+                panic!("injected planner panic ({kind:?}, plant {plant:?})");
+            }
+            self.dispatch(msg.job, pool)
+        }));
+        let (status, quanta, payload) = match caught {
+            Ok(r) => r,
+            Err(e) => {
+                let what = e
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| e.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "(no message)".into());
+                self.plant_faults.push(format!("{kind:?}: {what}"));
+                if let Some(t) = frame {
+                    // The job's handle went down with it (unless released before the panic).
+                    pool.reclaim(t);
+                }
+                if let Some(mut summary) = finishing {
+                    // Its record never went out: one from the summary alone.
+                    if self.ws.as_ref().is_some_and(|w| w.plant == summary.plant) {
+                        self.ws = None;
+                    }
+                    summary.status = PlantStatus::PlannerFault;
+                    self.finish(summary);
+                }
+                (JobStatus::Panicked, 0, Payload::None)
+            }
+        };
         if status == JobStatus::BudgetExhausted {
             if let Some(ws) = &mut self.ws {
                 ws.budget_exhausted.push(format!("{kind:?}"));
@@ -709,13 +772,14 @@ impl PlannerWorker {
             empty_frames: w.empty_frames,
             budget_exhausted: &w.budget_exhausted,
         });
-        let rec = record::build(
+        let mut rec = record::build(
             summary,
             view,
             self.s.out_dir.as_deref(),
             self.s.write_clouds,
             self.s.ground_truth_labels,
         );
+        rec.planner_faults = std::mem::take(&mut self.plant_faults);
         if let Some((log, ctx)) = &self.plant_log {
             let at = summary.ended + Duration::from_nanos(1);
             log.log_at(
@@ -740,6 +804,9 @@ pub fn run_planner(mut worker: PlannerWorker, links: Arc<Links>, pool: Arc<Cloud
             continue;
         };
         let r = worker.run(msg, &pool);
+        if r.status == JobStatus::Panicked {
+            links.planner_panics.fetch_add(1, Ordering::Relaxed);
+        }
         let mut r = Some(r);
         while let Some(x) = r.take() {
             if let Err(x) = links.results.push(x) {

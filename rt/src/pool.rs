@@ -12,22 +12,42 @@
 
 use crossbeam::queue::ArrayQueue;
 use planner::{Channels, Cloud};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard};
 
 /// Index of a pool frame. Deliberately not `Clone`: a handle is moved, never duplicated.
 #[derive(Debug, PartialEq, Eq)]
-pub struct FrameHandle(u16);
+pub struct FrameHandle(u16, u32);
 
 impl FrameHandle {
     pub fn index(&self) -> usize {
         self.0 as usize
     }
+
+    /// Names this lending of the frame (for [`CloudPool::reclaim`]).
+    pub fn ticket(&self) -> FrameTicket {
+        FrameTicket {
+            index: self.0,
+            lending: self.1,
+        }
+    }
+}
+
+/// One lending of a frame: its slot and the slot's lending count when it was taken. Copyable:
+/// it gives no access to the frame, only the right to [`CloudPool::reclaim`] that lending.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameTicket {
+    index: u16,
+    lending: u32,
 }
 
 /// The preallocated frame pool.
 pub struct CloudPool {
     slots: Box<[Mutex<Cloud>]>,
+    /// Per slot: `lending << 1 | out` — how often it was taken (wrapping) and whether a handle
+    /// is out now, so a frame lost with a panicking job is given back once, and never after
+    /// the job released it and someone else took it.
+    lent: Box<[AtomicU32]>,
     free: ArrayQueue<u16>,
     exhausted: AtomicU64,
     capacity_points: usize,
@@ -58,6 +78,7 @@ impl CloudPool {
         }
         CloudPool {
             slots: slots.into_boxed_slice(),
+            lent: (0..n).map(|_| AtomicU32::new(0)).collect(),
             free,
             exhausted: AtomicU64::new(0),
             capacity_points,
@@ -81,7 +102,13 @@ impl CloudPool {
     /// Takes a free frame (lock-free, no allocation); `None` = back-pressure (counted).
     pub fn try_acquire(&self) -> Option<FrameHandle> {
         match self.free.pop() {
-            Some(i) => Some(FrameHandle(i)),
+            Some(i) => {
+                // Only the holder of a free slot's index writes it here: no race.
+                let slot = &self.lent[i as usize];
+                let lending = (slot.load(Ordering::Acquire) >> 1).wrapping_add(1);
+                slot.store(lending << 1 | 1, Ordering::Release);
+                Some(FrameHandle(i, lending))
+            }
             None => {
                 self.exhausted.fetch_add(1, Ordering::Relaxed);
                 None
@@ -92,8 +119,33 @@ impl CloudPool {
     /// Returns a frame to the pool. The cloud is cleared by the next owner, not here, so that
     /// the rt thread can release a handle without touching point data.
     pub fn release(&self, h: FrameHandle) {
+        self.lent[h.index()].store(h.1 << 1, Ordering::Release);
         // Cannot fail: at most n handles exist.
         let _ = self.free.push(h.0);
+    }
+
+    /// Gives back the frame of `ticket` when that lending is still out — its handle went down
+    /// with a job that panicked (the planner thread catches job panics and carries on).
+    /// Returns whether it was given back; a frame the job released already (and that may be
+    /// lent to someone else by now) is left alone. Only for a handle known to be gone.
+    pub fn reclaim(&self, ticket: FrameTicket) -> bool {
+        let out = ticket.lending << 1 | 1;
+        let back = self
+            .lent
+            .get(usize::from(ticket.index))
+            .is_some_and(|slot| {
+                slot.compare_exchange(
+                    out,
+                    ticket.lending << 1,
+                    Ordering::AcqRel,
+                    Ordering::Acquire,
+                )
+                .is_ok()
+            });
+        if back {
+            let _ = self.free.push(ticket.index);
+        }
+        back
     }
 
     /// Access to the frame of a handle you hold (camera / planner threads only).
@@ -132,5 +184,38 @@ mod tests {
         pool.release(b);
         pool.release(c);
         assert_eq!(pool.free_frames(), 2);
+    }
+
+    #[test]
+    fn a_frame_lost_with_a_panicking_job_is_reclaimed_once() {
+        let pool = CloudPool::new(2, 10, Channels::XYZ_RGB);
+        let h = pool.try_acquire().unwrap();
+        let t = h.ticket();
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+            pool_frame_user(h);
+        }));
+        assert!(r.is_err());
+        assert_eq!(pool.free_frames(), 1, "the handle went down with the job");
+        assert!(pool.reclaim(t), "still out: reclaimed");
+        assert_eq!(pool.free_frames(), 2);
+        assert!(!pool.reclaim(t), "free already: not pushed twice");
+        assert_eq!(pool.free_frames(), 2);
+        // Released by the job, then lent again to another holder: that lending is not touched.
+        let pool = CloudPool::new(1, 10, Channels::XYZ_RGB);
+        let h = pool.try_acquire().unwrap();
+        let t = h.ticket();
+        pool.release(h);
+        let other = pool.try_acquire().unwrap();
+        assert_eq!(other.index(), t.index as usize, "same slot, lent again");
+        assert!(!pool.reclaim(t), "an old lending is not the current one");
+        assert_eq!(pool.free_frames(), 0, "the new holder keeps it");
+        let t2 = other.ticket();
+        pool.release(other);
+        assert!(!pool.reclaim(t2));
+        assert_eq!(pool.free_frames(), 1);
+    }
+
+    fn pool_frame_user(_h: FrameHandle) {
+        panic!("job bug");
     }
 }

@@ -127,6 +127,22 @@ impl Job {
             Job::FinishPlant { .. } => JobKind::FinishPlant,
         }
     }
+
+    /// The plant the job belongs to, where the job names it (`IkCamera` does not).
+    pub fn plant(&self) -> Option<PlantIdx> {
+        match self {
+            Job::BeginPlant { plant, .. }
+            | Job::PlanApproach { plant, .. }
+            | Job::HeadOnView { plant, .. }
+            | Job::FilterAndMerge { plant, .. }
+            | Job::OcclusionCheck { plant, .. }
+            | Job::RankViewpoints { plant, .. }
+            | Job::OverheadViews { plant, .. }
+            | Job::Segment { plant } => Some(*plant),
+            Job::FinishPlant { summary } => Some(summary.plant),
+            Job::IkCamera { .. } => None,
+        }
+    }
 }
 
 /// Job type tag (for logs and timing).
@@ -165,6 +181,9 @@ pub enum PlantStatus {
     /// A registered plant whose board was never detected on the drive along the row (reported
     /// at the end of the row so no registered plant goes missing silently).
     NotSeen,
+    /// A planner job of this plant panicked (a bug met by this plant's data): the planner thread
+    /// caught it, the plant was closed with what had been measured, and the row went on.
+    PlannerFault,
 }
 
 /// How a job ended (mirrors `planner::Status` without the heap-carrying reason).
@@ -173,6 +192,9 @@ pub enum JobStatus {
     Done,
     BudgetExhausted,
     Failed,
+    /// The job panicked; the planner thread caught the panic and serves the next job (its
+    /// plant is closed as [`PlantStatus::PlannerFault`]).
+    Panicked,
 }
 
 impl From<&planner::Status> for JobStatus {
@@ -311,6 +333,9 @@ pub enum CaptureFailure {
     PoolExhausted,
     /// The device reported an error.
     Device,
+    /// The camera driver panicked during the capture; the camera thread caught it (the frame
+    /// went back to the pool) and serves the next request.
+    DriverPanic,
 }
 
 /// One job envelope on the job queue.
@@ -337,6 +362,10 @@ pub struct Links {
     /// Back-pressure counters: a push found the queue full.
     pub jobs_full: AtomicU64,
     pub captures_full: AtomicU64,
+    /// Planner jobs that panicked (caught on the planner thread, [`JobStatus::Panicked`]).
+    pub planner_panics: AtomicU64,
+    /// Captures whose camera driver panicked (caught, [`CaptureFailure::DriverPanic`]).
+    pub camera_panics: AtomicU64,
     /// Workers stop when set.
     pub shutdown: AtomicBool,
 }
@@ -362,6 +391,8 @@ impl Links {
             camera_in_flight: AtomicUsize::new(0),
             jobs_full: AtomicU64::new(0),
             captures_full: AtomicU64::new(0),
+            planner_panics: AtomicU64::new(0),
+            camera_panics: AtomicU64::new(0),
             shutdown: AtomicBool::new(false),
         }
     }
@@ -417,6 +448,8 @@ impl Links {
 /// unwind sets `shutdown`, so neither the virtual-clock barrier ([`Links::wait_all_answered`])
 /// nor the end-of-run drain waits forever for an answer that will never come; the run then
 /// ends with the worker's thread error, the mission's watchdogs having closed what was open.
+/// (A planner job or a camera capture that panics does not get here: `PlannerWorker::run` and
+/// `run_camera` catch those and carry on.)
 pub struct ShutdownOnPanic(pub std::sync::Arc<Links>);
 
 impl Drop for ShutdownOnPanic {

@@ -85,6 +85,9 @@ pub struct RunRequest {
     /// Raised from outside (SIGTERM / SIGINT, [`crate::stop_signal`]; tests): the mission
     /// SafeStops and the run ends with what was done.
     pub stop: Option<&'static AtomicBool>,
+    /// Fault injection (HIL scenario 16): this planner job of this plant panics
+    /// ([`PlannerWorker::with_injected_panic`]).
+    pub planner_panic: Option<(crate::queues::JobKind, crate::queues::PlantIdx)>,
 }
 
 /// See [`RunRequest::rig_factory`].
@@ -100,6 +103,7 @@ impl RunRequest {
             camera_faults: CameraFaults::default(),
             rig_factory: None,
             stop: None,
+            planner_panic: None,
         }
     }
 }
@@ -124,6 +128,9 @@ pub struct RunResult {
     pub mission_s: f64,
     pub wall_s: f64,
     pub pool_exhausted: u64,
+    /// Frames back in the pool once the workers stopped (= `pools.cloud_frames` unless a frame
+    /// was lost with a job; a planner left behind at the end may still hold one).
+    pub pool_free_at_end: usize,
     pub virtual_clock: bool,
     pub rate_hz: u32,
 }
@@ -192,6 +199,16 @@ fn fault_counts(
     );
     f.insert("capture_failures".to_string(), c.capture_failures);
     f.insert("stale_results".to_string(), c.stale_results);
+    f.insert(
+        "camera_panics".to_string(),
+        links.camera_panics.load(Ordering::Relaxed),
+    );
+    // Every panic the planner caught (the mission counts those that closed a plant).
+    f.insert(
+        "planner_panics".to_string(),
+        c.planner_panics
+            .max(links.planner_panics.load(Ordering::Relaxed)),
+    );
     f.insert("pool_exhausted".to_string(), pool.exhaustion_count());
     f.insert("tick_overruns".to_string(), st.overruns);
     f.insert("ticks_skipped".to_string(), st.skipped_ticks);
@@ -323,6 +340,9 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         PlannerWorker::new(settings, ik, Some(tx)).with_plant_log(log.handle(), ctx.clone());
     if cfg.safety.ik_prefer_reachable {
         worker = worker.with_envelope(env.clone(), params.q_init, params.move_speed_frac);
+    }
+    if let Some((kind, plant)) = req.planner_panic {
+        worker = worker.with_injected_panic(kind, plant);
     }
     let planner = spawn_planner(
         worker,
@@ -664,6 +684,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         mission_s,
         wall_s: t_wall.elapsed().as_secs_f64(),
         pool_exhausted: pool.exhaustion_count(),
+        pool_free_at_end: pool.free_frames(),
         virtual_clock,
         rate_hz: rate,
     })

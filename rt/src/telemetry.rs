@@ -109,6 +109,11 @@ pub enum Note {
     /// The operator asked the process to stop (SIGTERM / SIGINT): SafeStop, then the run ends
     /// with what was done.
     StopRequested,
+    /// A planner job of the plant panicked (caught on the planner thread): the plant closes as
+    /// `PlannerFault` with what was measured and the row goes on.
+    PlannerPanic {
+        kind: crate::queues::JobKind,
+    },
 }
 
 /// The target of a [`Note::Detour`].

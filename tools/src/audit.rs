@@ -190,6 +190,8 @@ pub struct JobAudit {
     pub done: u64,
     pub budget_exhausted: u64,
     pub failed: u64,
+    /// Jobs that panicked (caught on the planner thread; their plant closed `planner_fault`).
+    pub panicked: u64,
     pub wall: Percentiles,
     pub quanta_max: u64,
     pub budget_ms: u64,
@@ -298,6 +300,7 @@ pub fn audit(
                             JobStatus::Done => e.0.done += 1,
                             JobStatus::BudgetExhausted => e.0.budget_exhausted += 1,
                             JobStatus::Failed => e.0.failed += 1,
+                            JobStatus::Panicked => e.0.panicked += 1,
                         }
                         e.0.quanta_max = e.0.quanta_max.max(quanta);
                         e.1.push(wall_us as f64);
@@ -654,12 +657,13 @@ pub fn render(a: &AuditReport) -> String {
         for j in &a.jobs {
             let _ = writeln!(
                 s,
-                "  {:<15} n {:>4} (done {}, budget-exhausted {}, failed {}) p50 {:.1} ms, max {:.1} ms, quanta max {} | budget {} ms / {} q | over {}",
+                "  {:<15} n {:>4} (done {}, budget-exhausted {}, failed {}, panicked {}) p50 {:.1} ms, max {:.1} ms, quanta max {} | budget {} ms / {} q | over {}",
                 j.kind,
                 j.count,
                 j.done,
                 j.budget_exhausted,
                 j.failed,
+                j.panicked,
                 j.wall.p50_us / 1e3,
                 j.wall.max_us / 1e3,
                 j.quanta_max,

@@ -44,11 +44,11 @@ pub struct Io<'a> {
     pub telemetry: &'a ArrayQueue<Telemetry>,
 }
 
-/// Counted events of the run (reported at the end).
 /// Period at which the cruise command is re-sent while driving (well inside the UGV link's
 /// command-refresh watchdog and the vehicle's 500 ms timeout).
 pub const DRIVE_REFRESH: Duration = Duration::from_millis(100);
 
+/// Counted events of the run (reported at the end).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct MissionCounters {
     pub telemetry_dropped: u64,
@@ -62,6 +62,8 @@ pub struct MissionCounters {
     pub capture_queue_full: u64,
     pub capture_failures: u64,
     pub stale_results: u64,
+    /// Planner answers [`JobStatus::Panicked`] that closed a plant (`PlannerFault`).
+    pub planner_panics: u64,
     pub plants_done: u32,
     pub plants_failed: u32,
     /// UGV re-positionings for a marker not seen / out of reach (all plants).
@@ -1151,6 +1153,38 @@ impl Mission {
         }
     }
 
+    /// A planner job that panicked (the planner thread caught it and serves the next job):
+    /// the plant closes as [`PlantStatus::PlannerFault`] with what was measured, and the row
+    /// goes on — the arm is stopped first when it moves (its path to the travel pose is
+    /// checked from where it stops). The record job's own panic is answered by the record the
+    /// planner wrote from the summary; the Report phase takes that answer as usual. Returns
+    /// `true` when this tick's step is done.
+    fn on_planner_panic(&mut self, now: Duration, io: &mut Io) -> bool {
+        let panicked = self.job_inbox.front().is_some_and(|p| {
+            p.deliver_at <= now
+                && p.item.status == JobStatus::Panicked
+                && p.item.kind != JobKind::FinishPlant
+        });
+        if !panicked {
+            return false;
+        }
+        let Some(r) = self.take_result(now) else {
+            return false;
+        };
+        self.log_job(now, io, &r);
+        self.counters.planner_panics += 1;
+        if self.arm.is_some_and(|a| a.moving) {
+            self.send_arm_stop(io);
+        }
+        self.fail_plant(
+            now,
+            io,
+            PlantStatus::PlannerFault,
+            Note::PlannerPanic { kind: r.kind },
+        );
+        true
+    }
+
     // ------------------------------------------------------------------ the tick
 
     /// One tick of the mission at process time `now`.
@@ -1165,6 +1199,9 @@ impl Mission {
         self.log_periodic(now, io);
         // Faults and watchdogs first, every tick, even while a job waits for queue room.
         if self.supervise(now, io) {
+            return TickControl::Continue;
+        }
+        if self.on_planner_panic(now, io) {
             return TickControl::Continue;
         }
         if let Some(job) = self.retry_job.take() {

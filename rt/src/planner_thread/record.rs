@@ -111,6 +111,9 @@ pub struct PlantRecord {
     /// Planner jobs of this plant that stopped at their budget (kind names, in order); the
     /// mission used their best-so-far results.
     pub budget_exhausted: Vec<String>,
+    /// Planner jobs of this plant that panicked (`"<kind>: <message>"`, caught on the planner
+    /// thread).
+    pub planner_faults: Vec<String>,
     /// The petiole approach, when enabled and attempted.
     pub approach: Option<crate::queues::ApproachSummary>,
 }
@@ -226,6 +229,7 @@ pub fn build(
         clouds: Vec::new(),
         empty_frames: 0,
         budget_exhausted: Vec::new(),
+        planner_faults: Vec::new(),
         approach: s.approach,
     };
     let Some(w) = ws else { return rec };

@@ -18,6 +18,7 @@ impl From<PlantStatus> for PlantOutcome {
             PlantStatus::DriverFault => PlantOutcome::DriverFault,
             PlantStatus::Aborted => PlantOutcome::Aborted,
             PlantStatus::NotSeen => PlantOutcome::NotSeen,
+            PlantStatus::PlannerFault => PlantOutcome::PlannerFault,
         }
     }
 }
@@ -47,6 +48,8 @@ impl PlantReport {
         if rec.status == PlantStatus::Done && rec.height_m.is_some() && rec.nodes.is_none() {
             r.status = PlantOutcome::Incomplete;
             r.status_detail = "no segmentation result".into();
+        } else if rec.status == PlantStatus::PlannerFault && !rec.planner_faults.is_empty() {
+            r.status_detail = format!("planner job panicked: {}", rec.planner_faults.join("; "));
         } else if rec.status != PlantStatus::Done {
             r.status_detail = format!("{:?}", rec.status);
         }
@@ -135,6 +138,7 @@ impl PlantReport {
         });
         r.empty_frames = u32::from(rec.empty_frames);
         r.budget_exhausted = rec.budget_exhausted.clone();
+        r.planner_faults = rec.planner_faults.clone();
         if r.status == PlantOutcome::Done && rec.empty_frames > 0 {
             // Issue 7 scenario 8: stage 1 ended on the §3.14 empty-cloud rule because the
             // camera delivered nothing; the results cover only what was seen.

@@ -29,6 +29,9 @@ pub enum PlantOutcome {
     Aborted,
     /// Registered, but its board was never detected on the drive along the row.
     NotSeen,
+    /// A planner job of this plant panicked (`planner_faults` says which and why); what was
+    /// measured before is kept.
+    PlannerFault,
 }
 
 impl PlantOutcome {
@@ -44,6 +47,7 @@ impl PlantOutcome {
             PlantOutcome::DriverFault => "driver_fault",
             PlantOutcome::Aborted => "aborted",
             PlantOutcome::NotSeen => "not_seen",
+            PlantOutcome::PlannerFault => "planner_fault",
         }
     }
 }
@@ -189,6 +193,9 @@ pub struct PlantReport {
     pub empty_frames: u32,
     /// Planner jobs that stopped at their budget (their best-so-far result was used).
     pub budget_exhausted: Vec<String>,
+    /// Planner jobs of this plant that panicked: `"<job kind>: <panic message>"`.
+    #[serde(default)]
+    pub planner_faults: Vec<String>,
 }
 
 impl PlantReport {
@@ -227,6 +234,7 @@ impl PlantReport {
             organ_accuracy: None,
             empty_frames: 0,
             budget_exhausted: Vec::new(),
+            planner_faults: Vec::new(),
         }
     }
 }

@@ -1,4 +1,4 @@
-//! Issue 7 scenarios 2-7 at the driver level: the real `hal` drivers (`Tm5Driver`, `UgvLink`
+//! Issue 7 scenarios 2-7 (and 18, a driver shutdown mid-motion) at the driver level: the real `hal` drivers (`Tm5Driver`, `UgvLink`
 //! over cannelloni UDP) against the mock peers of the loopback rig, with faults injected into
 //! the peers. A minimal "controller" loop in each test plays the control process's reaction
 //! (SafeStop = `UgvCommand::Stop` + `ArmCommand::StopAndClear`); the mission-level versions
@@ -144,14 +144,8 @@ fn s2_ugv_peer_death_safe_stop_and_resume() {
 #[test]
 fn s3_ugv_estop_stops_arm_and_ugv() {
     let (mut r, _clock) = rig(LoopbackOptions::default());
-    // A slow long arm move (J1 to 90 deg at 10 %: ~5 s), the UGV driving.
-    r.arm
-        .command(ArmCommand::MoveJoints {
-            target_rad: [90f64.to_radians(), 0.0, 0.0, 0.0, 0.0, 0.0],
-            speed_frac: 0.1,
-            tag: 1,
-        })
-        .unwrap();
+    // A slow long arm move (~5 s), the UGV driving.
+    r.arm.command(slow_long_move(1)).unwrap();
     let t_drive = Instant::now();
     while t_drive.elapsed() < Duration::from_millis(200) {
         r.ugv
@@ -364,6 +358,15 @@ fn s5b_short_modbus_replies_counted_not_fatal() {
             .filter(|s| clock.now().saturating_sub(s.stamp) < Duration::from_millis(40))
     });
     assert!(s.is_some(), "fresh samples after short replies");
+}
+
+/// J1 to 90 deg at 10 % speed: about 5 s on the mock arm.
+fn slow_long_move(tag: u32) -> ArmCommand {
+    ArmCommand::MoveJoints {
+        target_rad: [90f64.to_radians(), 0.0, 0.0, 0.0, 0.0, 0.0],
+        speed_frac: 0.1,
+        tag,
+    }
 }
 
 fn move_cmd(j1_deg: f64, tag: u32) -> ArmCommand {
@@ -711,4 +714,62 @@ fn s7_corrupt_can_rejected_and_counted() {
     assert!(fresh, "valid feedback keeps flowing");
     let fb = r.ugv.feedback().expect("feedback");
     assert_eq!(fb.vehicle_state, VehicleState::Normal);
+}
+
+/// Scenario 18: the controller goes away mid-motion (the process ends, or its rt thread dies
+/// and the drivers are dropped on the way out). The arm is not left finishing a queued motion
+/// with nobody watching: the TM driver's shutdown writes `StopAndClearBuffer()`, and the UGV
+/// link's sends zero motion. At rest (nothing pending) the shutdown sends no stop.
+#[test]
+fn s18_driver_shutdown_mid_motion_stops_the_arm_and_the_ugv() {
+    let (mut r, _clock) = rig(LoopbackOptions::default());
+    // A quick move that completes: afterwards nothing is pending.
+    r.arm.command(move_cmd(5.0, 1)).unwrap();
+    assert!(wait_tag(&r, 1, Duration::from_secs(5)), "first move done");
+    // A slow long move (~5 s), the UGV driving.
+    r.arm.command(slow_long_move(2)).unwrap();
+    let moving = wait_for(Duration::from_secs(2), || {
+        let _ = r.ugv.command(UgvCommand::Motion {
+            linear_mps: 0.3,
+            angular_radps: 0.0,
+        });
+        r.mock_tm.moving().then_some(())
+    });
+    assert!(moving.is_some(), "arm moving before the shutdown");
+    assert_eq!(r.mock_tm.stats.stop_and_clear.get(), 0);
+    let t_down = Instant::now();
+    r.arm.shutdown();
+    r.ugv.shutdown();
+    let stopped = wait_for(Duration::from_millis(500), || {
+        (r.mock_tm.stats.stop_and_clear.get() == 1).then(Instant::now)
+    })
+    .expect("StopAndClearBuffer reached the arm at shutdown");
+    println!(
+        "s18: StopAndClearBuffer() at the TM {:.1} ms after the driver shutdown began",
+        ms(stopped - t_down)
+    );
+    assert_eq!(r.arm.stats().shutdown_stops, 1);
+    let q = r.mock_tm.joints_rad();
+    std::thread::sleep(Duration::from_millis(50));
+    assert_eq!(r.mock_tm.joints_rad(), q, "arm stopped");
+    assert!(q[0] < 80f64.to_radians(), "stopped short of the target");
+    let last = r
+        .mock_ugv
+        .commands()
+        .into_iter()
+        .last()
+        .expect("UGV commands");
+    assert_eq!(
+        last.linear_mps, 0.0,
+        "the UGV link's last word is zero motion"
+    );
+
+    // At rest: a shutdown sends no stop.
+    let (mut r, _clock) = rig(LoopbackOptions::default());
+    r.arm.command(move_cmd(5.0, 1)).unwrap();
+    assert!(wait_tag(&r, 1, Duration::from_secs(5)), "move done");
+    r.arm.shutdown();
+    std::thread::sleep(Duration::from_millis(50));
+    assert_eq!(r.mock_tm.stats.stop_and_clear.get(), 0, "nothing to stop");
+    assert_eq!(r.arm.stats().shutdown_stops, 0);
 }

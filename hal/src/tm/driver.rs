@@ -153,6 +153,8 @@ counters! {
     commands_refused,
     /// I/O tasks that ended abnormally (panicked); the I/O thread ends with them.
     io_task_failures,
+    /// `StopAndClearBuffer()` written at shutdown because a motion was still pending.
+    shutdown_stops,
 }
 
 /// Everything the driver knows, as one copyable snapshot.
@@ -916,7 +918,10 @@ async fn run_session(io: &Io, stream: tokio::net::TcpStream, sess: &mut LnSessio
                 if !pump(io, sess, &mut wr, wt).await { return false; }
             }
             _ = cmd_tick.tick() => {
-                if io.stopped() { return true; }
+                if io.stopped() {
+                    stop_on_shutdown(io, sess, &mut wr, wt).await;
+                    return true;
+                }
                 take_mailbox(io, sess);
                 if !check_timeouts(io, sess, reply_to) { return false; }
                 if !pump(io, sess, &mut wr, wt).await { return false; }
@@ -934,6 +939,28 @@ async fn run_session(io: &Io, stream: tokio::net::TcpStream, sess: &mut LnSessio
                 }
             }
         }
+    }
+}
+
+/// The driver shuts down (the controller process ends or its rt thread died): a motion still
+/// queued, on the wire or running on the arm would go on with nobody watching it, so the arm is
+/// stopped — `StopAndClearBuffer()`, one write bounded by the write timeout, no wait for its
+/// reply. A `StopAndClear` still in the mailbox is taken first. With nothing pending (the arm
+/// settled at the end of a row) nothing is sent.
+async fn stop_on_shutdown(
+    io: &Io,
+    sess: &mut LnSession,
+    wr: &mut tokio::net::tcp::OwnedWriteHalf,
+    wt: Duration,
+) {
+    take_mailbox(io, sess);
+    let motion_pending = !sess.tags.is_empty() || sess.script.is_some() || !sess.queue.is_empty();
+    if motion_pending && sess.stop.is_none() {
+        apply_stop(io, sess);
+    }
+    if let Some(s) = sess.stop.as_mut().filter(|s| s.step == Step::Send) {
+        inc(&io.c.shutdown_stops);
+        let _ = write_script(io, wr, &mut sess.frame, s, wt).await;
     }
 }
 

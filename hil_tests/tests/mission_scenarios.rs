@@ -2,7 +2,7 @@
 //! TM5 / UGV drivers against the mock peers), 2 at mission level (UGV peer dies mid-drive),
 //! 8 (camera returns empty frames), 9 (planner budget exhausted) and 10 (process killed
 //! mid-mission), 11-15 (stop requests, refused rt set-up), 16 (a planner job panics) and 17 (the
-//! camera driver panics on a capture).
+//! camera driver panics on a capture), 19 (a worker thread dies).
 //! Scenarios 2-7 at the driver level are in `driver_faults.rs`.
 //!
 //! Scenarios 8-10 run the simulated rig on the virtual clock (deterministic and fast); 1 runs in
@@ -1159,5 +1159,49 @@ fn s17_camera_driver_panic_fails_one_capture_and_the_row_goes_on() {
     assert_eq!(
         res.pool_free_at_end, frames,
         "the frame went back to the pool"
+    );
+}
+
+/// Scenario 19: the camera thread dies outside a capture (injected; job and capture panics are
+/// caught, so only a bug in the threads' own loops gets here). The mission SafeStops and ends
+/// (`WorkerLost`); the run still writes its report — `ended: "worker_lost"` — with the finished
+/// plant and a record for the plant it left open (`worker_lost`, built from the rt summary when
+/// no planner served its record job), and a complete flight log. (Before, the run ended with a
+/// thread error and no report, and the open plant had no record.)
+#[test]
+fn s19_worker_thread_death_still_writes_the_report_and_closes_the_open_plant() {
+    let probe = run_req(RunRequest::new(sim_config(3, 5), out_dir("s19-probe")));
+    let recs = read_log(&probe);
+    let cap = recs
+        .iter()
+        .find_map(|r| match r {
+            Record::Telemetry(Telemetry::Capture { t, plant: 1, .. }) => Some(*t),
+            _ => None,
+        })
+        .expect("plant 1 is captured in the probe");
+    let cfg = sim_config(3, 5);
+    let frames = cfg.pools.cloud_frames as usize;
+    let mut req = RunRequest::new(cfg, out_dir("s19"));
+    // Plant 1's first capture request comes before its telemetry: 1 s before it.
+    req.camera_faults.thread_death_at = Some(cap.saturating_sub(Duration::from_secs(1)));
+    let res = run_req(req);
+    let recs = read_log(&res);
+    assert_eq!(res.report.ended, "worker_lost");
+    let statuses: Vec<_> = res.report.plants.iter().map(|p| p.status).collect();
+    assert_eq!(statuses, [PlantOutcome::Done, PlantOutcome::WorkerLost]);
+    assert_eq!(plant_records(&recs).len(), 2, "both plants are in the log");
+    let lost = recs.iter().any(|r| {
+        matches!(
+            r,
+            Record::Telemetry(Telemetry::Phase {
+                note: rt::telemetry::Note::WorkerLost,
+                ..
+            })
+        )
+    });
+    assert!(lost, "the log says why the run ended");
+    assert_eq!(
+        res.pool_free_at_end, frames,
+        "no frame left out of the pool"
     );
 }

@@ -26,13 +26,19 @@ pub struct CameraFaults {
     pub empty_windows: Vec<(Duration, Duration)>,
     /// Captures inside one of these windows panic in the driver (HIL scenario 17).
     pub panic_windows: Vec<(Duration, Duration)>,
+    /// The camera thread itself dies (panics outside any capture) at the first request made at
+    /// or after this mission time (HIL scenario 19: the worker-lost path).
+    pub thread_death_at: Option<Duration>,
     pub empty_prob: f64,
     pub seed: u64,
 }
 
 impl CameraFaults {
     pub fn is_empty(&self) -> bool {
-        self.empty_windows.is_empty() && self.panic_windows.is_empty() && self.empty_prob <= 0.0
+        self.empty_windows.is_empty()
+            && self.panic_windows.is_empty()
+            && self.thread_death_at.is_none()
+            && self.empty_prob <= 0.0
     }
     fn empty_at(&self, t: Duration) -> bool {
         self.empty_windows.iter().any(|(a, b)| t >= *a && t < *b)
@@ -96,7 +102,13 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Serves capture requests until `links.shutdown`.
-pub fn run_camera(mut camera: Box<dyn FrameSource>, links: Arc<Links>, pool: Arc<CloudPool>) {
+/// `death_at`: [`CameraFaults::thread_death_at`].
+pub fn run_camera(
+    mut camera: Box<dyn FrameSource>,
+    links: Arc<Links>,
+    pool: Arc<CloudPool>,
+    death_at: Option<Duration>,
+) {
     loop {
         let Some(req) = links.captures.pop() else {
             if links.shutdown.load(Ordering::Acquire) {
@@ -105,6 +117,9 @@ pub fn run_camera(mut camera: Box<dyn FrameSource>, links: Arc<Links>, pool: Arc
             std::thread::sleep(Duration::from_micros(100));
             continue;
         };
+        if death_at.is_some_and(|t| req.at >= t) {
+            panic!("injected camera thread death at {:?}", req.at);
+        }
         let t0 = Instant::now();
         let outcome = match pool.try_acquire() {
             None => Err(CaptureFailure::PoolExhausted),
@@ -158,12 +173,13 @@ pub fn spawn_camera(
     camera: Box<dyn FrameSource>,
     links: Arc<Links>,
     pool: Arc<CloudPool>,
+    death_at: Option<Duration>,
 ) -> std::io::Result<JoinHandle<()>> {
     std::thread::Builder::new()
         .name("camera".into())
         .spawn(move || {
             let _guard = crate::queues::ShutdownOnPanic(links.clone());
-            run_camera(camera, links, pool)
+            run_camera(camera, links, pool, death_at)
         })
 }
 

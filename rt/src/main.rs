@@ -199,6 +199,13 @@ fn cmd_run(
                 res.log.records,
                 res.log.bytes
             );
+            if res.report.ended == "worker_lost" {
+                // The report is written, but the run did not end on its own terms.
+                eprintln!(
+                    "phenobot run: a worker thread died; the run ended early (ended: worker_lost)"
+                );
+                return ExitCode::FAILURE;
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {

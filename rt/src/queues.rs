@@ -184,6 +184,9 @@ pub enum PlantStatus {
     /// A planner job of this plant panicked (a bug met by this plant's data): the planner thread
     /// caught it, the plant was closed with what had been measured, and the row went on.
     PlannerFault,
+    /// A worker thread (planner or camera) died outside a job while the plant was measured; the
+    /// run ended there and the record was written from the rt summary alone.
+    WorkerLost,
 }
 
 /// How a job ended (mirrors `planner::Status` without the heap-carrying reason).

@@ -327,6 +327,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         camera_faults.empty_prob = cfg.sim.empty_frame_prob;
         camera_faults.seed = cfg.sim.seed;
     }
+    let death_at = camera_faults.thread_death_at;
     let source = if camera_faults.is_empty() {
         rig.camera
     } else {
@@ -335,7 +336,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             faults: camera_faults,
         })
     };
-    let camera = spawn_camera(source, links.clone(), pool.clone())?;
+    let camera = spawn_camera(source, links.clone(), pool.clone(), death_at)?;
     let mut worker =
         PlannerWorker::new(settings, ik, Some(tx)).with_plant_log(log.handle(), ctx.clone());
     if cfg.safety.ik_prefer_reachable {
@@ -558,16 +559,39 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     while !planner.is_finished() && Instant::now() < join_until {
         std::thread::sleep(Duration::from_millis(1));
     }
-    if planner.is_finished() {
-        planner.join().map_err(|_| RunError::Thread("planner"))?;
+    // A worker that died does not take the report with it: the run ends `worker_lost`, with
+    // every record written so far and one for the plant it left open.
+    let mut lost: Vec<&'static str> = Vec::new();
+    let planner_done = planner.is_finished();
+    if planner_done {
+        if planner.join().is_err() {
+            lost.push("planner");
+        }
     } else {
         say(
             &on_line,
             "planner thread still busy at the end of the run: left behind (its last answers are not in the report)",
         );
     }
-    camera.join().map_err(|_| RunError::Thread("camera"))?;
+    if camera.join().is_err() {
+        lost.push("camera");
+    }
+    for w in &lost {
+        say(
+            &on_line,
+            &format!("the {w} thread died (its panic is above): the run ended there"),
+        );
+    }
     let mut records: Vec<PlantRecord> = rx.try_iter().collect();
+    if planner_done {
+        records.extend(records_left_in_queue(
+            &links,
+            &pool,
+            &req.out_dir,
+            &log,
+            &ctx,
+        ));
+    }
     records.sort_by_key(|r| r.plant);
 
     let ticks = tick_histograms(
@@ -586,7 +610,9 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         .iter()
         .filter(|r| r.status == PlantStatus::Done)
         .count() as u32;
-    let ended = if links.stop_requested.load(Ordering::Acquire) {
+    let ended = if !lost.is_empty() {
+        "worker_lost"
+    } else if links.stop_requested.load(Ordering::Acquire) {
         "stop_requested"
     } else if records.iter().any(|r| r.status == PlantStatus::Aborted) {
         "aborted"
@@ -691,6 +717,40 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
 }
 
 /// The flight log's tick histograms of a run.
+/// Plant records whose job no planner served (the planner thread died, or ended with jobs still
+/// queued): each is written from the rt summary alone, into the flight log and the report. Frames
+/// of unserved merge jobs go back to the pool. Called once the planner thread has finished.
+fn records_left_in_queue(
+    links: &Links,
+    pool: &CloudPool,
+    out_dir: &Path,
+    log: &FlightLogger,
+    ctx: &ReportContext,
+) -> Vec<PlantRecord> {
+    let mut out = Vec::new();
+    while let Some(msg) = links.jobs.pop() {
+        match msg.job {
+            crate::queues::Job::FinishPlant { summary } => {
+                let rec = crate::planner_thread::record::build(
+                    summary,
+                    None,
+                    Some(out_dir),
+                    false,
+                    false,
+                );
+                log.log_at(
+                    summary.ended + Duration::from_nanos(1),
+                    Record::Plant(Box::new(ctx.plant_report(&rec))),
+                );
+                out.push(rec);
+            }
+            crate::queues::Job::FilterAndMerge { frame, .. } => pool.release(frame),
+            _ => {}
+        }
+    }
+    out
+}
+
 fn tick_histograms(
     rate_hz: u32,
     st: &TickStats,

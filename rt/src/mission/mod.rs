@@ -2392,8 +2392,14 @@ impl Mission {
             self.send_arm_stop(io);
         }
         if io.links.shutdown.load(Ordering::Acquire) {
-            // A worker died: no job can be answered; the plant record closes unreported.
+            // A worker died: no other job will be answered. The plant in progress is closed all
+            // the same: its record job waits in the queue, and the run writes the record from
+            // the summary when no planner serves it (`run::records_left_in_queue`).
             self.abandon_async(io);
+            if self.plant_open() {
+                self.finish_plant(now, io, PlantStatus::WorkerLost);
+                self.counters.plants_failed += 1;
+            }
             self.enter(now, io, Phase::Done, Note::WorkerLost);
             return;
         }

@@ -19,6 +19,7 @@ impl From<PlantStatus> for PlantOutcome {
             PlantStatus::Aborted => PlantOutcome::Aborted,
             PlantStatus::NotSeen => PlantOutcome::NotSeen,
             PlantStatus::PlannerFault => PlantOutcome::PlannerFault,
+            PlantStatus::WorkerLost => PlantOutcome::WorkerLost,
         }
     }
 }

@@ -32,6 +32,8 @@ pub enum PlantOutcome {
     /// A planner job of this plant panicked (`planner_faults` says which and why); what was
     /// measured before is kept.
     PlannerFault,
+    /// A worker thread died while the plant was measured; the run ended (`ended: "worker_lost"`).
+    WorkerLost,
 }
 
 impl PlantOutcome {
@@ -48,6 +50,7 @@ impl PlantOutcome {
             PlantOutcome::Aborted => "aborted",
             PlantOutcome::NotSeen => "not_seen",
             PlantOutcome::PlannerFault => "planner_fault",
+            PlantOutcome::WorkerLost => "worker_lost",
         }
     }
 }

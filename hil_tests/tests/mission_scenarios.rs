@@ -2,7 +2,7 @@
 //! TM5 / UGV drivers against the mock peers), 2 at mission level (UGV peer dies mid-drive),
 //! 8 (camera returns empty frames), 9 (planner budget exhausted) and 10 (process killed
 //! mid-mission), 11-15 (stop requests, refused rt set-up), 16 (a planner job panics) and 17 (the
-//! camera driver panics on a capture), 19 (a worker thread dies).
+//! camera driver panics on a capture), 19 (a worker thread dies), 20 (the mission step panics).
 //! Scenarios 2-7 at the driver level are in `driver_faults.rs`.
 //!
 //! Scenarios 8-10 run the simulated rig on the virtual clock (deterministic and fast); 1 runs in
@@ -1162,6 +1162,19 @@ fn s17_camera_driver_panic_fails_one_capture_and_the_row_goes_on() {
     );
 }
 
+/// When plant 1's first capture reached the mission in an undisturbed run of `cfg` (the virtual
+/// clock makes it the same in the disturbed run up to the fault).
+fn first_capture_of_plant_1(cfg: Config, name: &str) -> Duration {
+    let probe = run_req(RunRequest::new(cfg, out_dir(name)));
+    read_log(&probe)
+        .iter()
+        .find_map(|r| match r {
+            Record::Telemetry(Telemetry::Capture { t, plant: 1, .. }) => Some(*t),
+            _ => None,
+        })
+        .expect("plant 1 is captured in the probe")
+}
+
 /// Scenario 19: the camera thread dies outside a capture (injected; job and capture panics are
 /// caught, so only a bug in the threads' own loops gets here). The mission SafeStops and ends
 /// (`WorkerLost`); the run still writes its report — `ended: "worker_lost"` — with the finished
@@ -1170,15 +1183,7 @@ fn s17_camera_driver_panic_fails_one_capture_and_the_row_goes_on() {
 /// thread error and no report, and the open plant had no record.)
 #[test]
 fn s19_worker_thread_death_still_writes_the_report_and_closes_the_open_plant() {
-    let probe = run_req(RunRequest::new(sim_config(3, 5), out_dir("s19-probe")));
-    let recs = read_log(&probe);
-    let cap = recs
-        .iter()
-        .find_map(|r| match r {
-            Record::Telemetry(Telemetry::Capture { t, plant: 1, .. }) => Some(*t),
-            _ => None,
-        })
-        .expect("plant 1 is captured in the probe");
+    let cap = first_capture_of_plant_1(sim_config(3, 5), "s19-probe");
     let cfg = sim_config(3, 5);
     let frames = cfg.pools.cloud_frames as usize;
     let mut req = RunRequest::new(cfg, out_dir("s19"));
@@ -1203,5 +1208,36 @@ fn s19_worker_thread_death_still_writes_the_report_and_closes_the_open_plant() {
     assert_eq!(
         res.pool_free_at_end, frames,
         "no frame left out of the pool"
+    );
+}
+
+/// Scenario 20: the mission step itself panics (injected at plant 1's first capture). The rt
+/// thread catches it, tells the UGV and the arm to stop, and the run still writes its report
+/// (`ended: "mission_panic"`) with the plant finished before it and a complete flight log.
+/// (Before, the run ended with `RunError::Thread("rt")` and no report.)
+#[test]
+fn s20_mission_panic_stops_the_devices_and_still_writes_the_report() {
+    let cap = first_capture_of_plant_1(sim_config(3, 5), "s20-probe");
+    let mut req = RunRequest::new(sim_config(3, 5), out_dir("s20"));
+    req.mission_panic_at = Some(cap);
+    let res = run_req(req);
+    let recs = read_log(&res);
+    assert_eq!(res.report.ended, "mission_panic");
+    assert_eq!(res.report.plants.len(), 1, "the finished plant is reported");
+    assert_eq!(res.report.plants[0].status, PlantOutcome::Done);
+    let noted = recs.iter().any(|r| {
+        matches!(
+            r,
+            Record::Telemetry(Telemetry::Phase {
+                note: rt::telemetry::Note::MissionPanic,
+                ..
+            })
+        )
+    });
+    assert!(noted, "the log says why the run ended");
+    assert!(
+        res.mission_s < cap.as_secs_f64() + 0.1,
+        "no tick ran after the panic: {} s",
+        res.mission_s
     );
 }

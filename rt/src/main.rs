@@ -199,10 +199,11 @@ fn cmd_run(
                 res.log.records,
                 res.log.bytes
             );
-            if res.report.ended == "worker_lost" {
+            if matches!(res.report.ended.as_str(), "worker_lost" | "mission_panic") {
                 // The report is written, but the run did not end on its own terms.
                 eprintln!(
-                    "phenobot run: a worker thread died; the run ended early (ended: worker_lost)"
+                    "phenobot run: a thread died; the run ended early (ended: {})",
+                    res.report.ended
                 );
                 return ExitCode::FAILURE;
             }

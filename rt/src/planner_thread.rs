@@ -258,11 +258,7 @@ impl PlannerWorker {
         let (status, quanta, payload) = match caught {
             Ok(r) => r,
             Err(e) => {
-                let what = e
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| e.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "(no message)".into());
+                let what = panic_text(&*e);
                 self.plant_faults.push(format!("{kind:?}: {what}"));
                 if let Some(t) = frame {
                     // The job's handle went down with it (unless released before the panic).

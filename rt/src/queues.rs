@@ -447,6 +447,16 @@ impl Links {
     }
 }
 
+/// The message of a caught panic (`panic!` with a literal or a formatted message), for logs and
+/// reports.
+pub fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".into())
+}
+
 /// Held by a worker thread (planner, camera): if the worker panics, dropping it during the
 /// unwind sets `shutdown`, so neither the virtual-clock barrier ([`Links::wait_all_answered`])
 /// nor the end-of-run drain waits forever for an answer that will never come; the run then

@@ -25,10 +25,16 @@ pub struct RtLoop<'a> {
     pub ticks_period: Duration,
     /// When the next `Telemetry::Ticks` summary is due.
     pub next_ticks_log: Duration,
+    /// Test hook ([`crate::run::RunRequest::mission_panic_at`]): the first tick at or after this
+    /// time panics.
+    pub panic_at: Option<Duration>,
 }
 
 impl TickBody for RtLoop<'_> {
     fn tick(&mut self, now: Duration, _k: u64) -> TickControl {
+        if self.panic_at.is_some_and(|t| now >= t) {
+            panic!("injected mission panic at {now:?}");
+        }
         self.arm.step(now);
         self.ugv.step(now);
         let mut io = Io {

@@ -88,6 +88,9 @@ pub struct RunRequest {
     /// Fault injection (HIL scenario 16): this planner job of this plant panics
     /// ([`PlannerWorker::with_injected_panic`]).
     pub planner_panic: Option<(crate::queues::JobKind, crate::queues::PlantIdx)>,
+    /// Fault injection (HIL scenario 20): the first rt tick at or after this mission time
+    /// panics, as a bug in the mission step would.
+    pub mission_panic_at: Option<Duration>,
 }
 
 /// See [`RunRequest::rig_factory`].
@@ -104,6 +107,7 @@ impl RunRequest {
             rig_factory: None,
             stop: None,
             planner_panic: None,
+            mission_panic_at: None,
         }
     }
 }
@@ -373,6 +377,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     let late_wake = Duration::from_micros(u64::from(cfg.executor.deadline_miss_us));
     let canary_late_wake = late_wake / 5;
     let hook = req.rt_hook;
+    let mission_panic_at = req.mission_panic_at;
     let ticks_period = Duration::from_millis(u64::from(cfg.executor.summary_period_ms));
     let (mut arm, mut ugv, mut det) = (rig.arm, rig.ugv, rig.detector);
     let links_rt = links.clone();
@@ -390,7 +395,13 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             let _ = setup_tx.send(setup_report);
             if go_rx.recv() != Ok(true) {
                 // The start was refused (`executor.rt.require`): no tick, nothing moves.
-                return (TickStats::default(), MissionCounters::default(), 0.0, None);
+                return (
+                    TickStats::default(),
+                    MissionCounters::default(),
+                    0.0,
+                    None,
+                    None,
+                );
             }
             let clock = clock_rt;
             // Lateness baseline: a bare absolute-deadline sleep loop on this thread, with the
@@ -412,6 +423,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
                 virtual_clock,
                 ticks_period,
                 next_ticks_log: ticks_period,
+                panic_at: mission_panic_at,
             };
             let _ = tel_rt.push(Telemetry::Phase {
                 t: t_start,
@@ -423,13 +435,28 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             if let Some(h) = hook {
                 h(true);
             }
-            ex.run(&mut body);
+            // A mission step that panics (a bug) must not leave the devices running unwatched or
+            // lose the run's report: the panic is caught here, the UGV and the arm are told to
+            // stop, the log gets a `MissionPanic` note and the run ends `mission_panic`.
+            let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ex.run(&mut body)));
+            let panicked = ran.err().map(|e| {
+                let _ = body.ugv.command(hal::UgvCommand::Stop);
+                let _ = body.arm.command(hal::ArmCommand::StopAndClear);
+                let _ = tel_rt.push(Telemetry::Phase {
+                    t: clock.now(),
+                    plant: None,
+                    marker_id: None,
+                    phase: crate::mission::phase::Phase::Done,
+                    note: crate::telemetry::Note::MissionPanic,
+                });
+                crate::queues::panic_text(&*e)
+            });
             if let Some(h) = hook {
                 h(false);
             }
             let counters = body.mission.counters;
             let mission_s = clock.now().as_secs_f64();
-            (ex.stats, counters, mission_s, bare)
+            (ex.stats, counters, mission_s, bare, panicked)
         })?;
     let rt_setup = setup_rx.recv().map_err(|_| RunError::Thread("rt"))?;
     say(
@@ -529,7 +556,16 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
             next_counters = now + Duration::from_secs(1);
         }
     }
-    let (stats, counters, mission_s, bare) = rt.join().map_err(|_| RunError::Thread("rt"))?;
+    let (stats, counters, mission_s, bare, mission_panic) =
+        rt.join().map_err(|_| RunError::Thread("rt"))?;
+    if let Some(m) = &mission_panic {
+        say(
+            &on_line,
+            &format!(
+                "the mission step panicked ({m}): UGV and arm told to stop, the run ends here"
+            ),
+        );
+    }
     canary_stop.store(true, Ordering::Relaxed);
     let canary = match canary {
         Some(h) => Some(h.join().map_err(|_| RunError::Thread("sleep-canary"))?),
@@ -542,7 +578,7 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
     // Let the workers finish what is queued (FinishPlant of the last plant), then stop them.
     // Bounded: a planner job that never ends (a stop during a long job) must not keep the
     // report from being written; what it would have answered is then missing from the report.
-    let drain = if links.stop_requested.load(Ordering::Acquire) {
+    let drain = if links.stop_requested.load(Ordering::Acquire) || mission_panic.is_some() {
         DRAIN_AFTER_STOP
     } else {
         DRAIN_AT_END_OF_ROW
@@ -610,7 +646,9 @@ pub fn run(req: RunRequest, on_line: Box<dyn FnMut(&str) + Send>) -> Result<RunR
         .iter()
         .filter(|r| r.status == PlantStatus::Done)
         .count() as u32;
-    let ended = if !lost.is_empty() {
+    let ended = if mission_panic.is_some() {
+        "mission_panic"
+    } else if !lost.is_empty() {
         "worker_lost"
     } else if links.stop_requested.load(Ordering::Acquire) {
         "stop_requested"

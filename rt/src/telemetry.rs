@@ -114,6 +114,10 @@ pub enum Note {
     PlannerPanic {
         kind: crate::queues::JobKind,
     },
+    /// The mission step itself panicked (a bug): the rt thread caught it, told the UGV and the
+    /// arm to stop, and the run ended (`ended: "mission_panic"`); the plant in progress has no
+    /// record.
+    MissionPanic,
 }
 
 /// The target of a [`Note::Detour`].

@@ -207,11 +207,10 @@ fn fault_counts(
         "camera_panics".to_string(),
         links.camera_panics.load(Ordering::Relaxed),
     );
-    // Every panic the planner caught (the mission counts those that closed a plant).
+    // Every job panic the planner thread caught.
     f.insert(
         "planner_panics".to_string(),
-        c.planner_panics
-            .max(links.planner_panics.load(Ordering::Relaxed)),
+        links.planner_panics.load(Ordering::Relaxed),
     );
     f.insert("pool_exhausted".to_string(), pool.exhaustion_count());
     f.insert("tick_overruns".to_string(), st.overruns);

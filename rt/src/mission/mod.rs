@@ -62,8 +62,6 @@ pub struct MissionCounters {
     pub capture_queue_full: u64,
     pub capture_failures: u64,
     pub stale_results: u64,
-    /// Planner answers [`JobStatus::Panicked`] that closed a plant (`PlannerFault`).
-    pub planner_panics: u64,
     pub plants_done: u32,
     pub plants_failed: u32,
     /// UGV re-positionings for a marker not seen / out of reach (all plants).
@@ -1172,7 +1170,6 @@ impl Mission {
             return false;
         };
         self.log_job(now, io, &r);
-        self.counters.planner_panics += 1;
         if self.arm.is_some_and(|a| a.moving) {
             self.send_arm_stop(io);
         }
